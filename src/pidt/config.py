@@ -1,0 +1,343 @@
+"""Typed, frozen view of ``params.yaml``.
+
+Every section of the parameter file is a frozen dataclass. One generic loader
+walks the dataclass fields using their type hints, so a later feature adds its
+knobs by adding a dataclass (and a field on :class:`Params`) — no loader code.
+
+The loader is strict on purpose: DVC experiments are driven by editing
+``params.yaml`` (``dvc exp run -S key=value``), and a misspelt key that is
+silently ignored would make an ablation quietly run the baseline. So an
+unknown key, a wrong type or an out-of-range value raises :class:`ConfigError`
+naming the dotted key and what is allowed. A key that is absent takes the
+dataclass default.
+
+Supported field types: ``int``, ``float`` (ints accepted, bools not), ``bool``,
+``str``, ``Literal[...]``, ``tuple[T, ...]`` / fixed tuples, ``Optional[T]``
+and nested section dataclasses. Constraints go in the field metadata through
+:func:`param`: inclusive ``min``/``max``, exclusive ``gt``/``lt``, and
+``nonempty`` for strings and tuples.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import functools
+import math
+import types
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+
+import yaml
+
+# A WOMD scenario holds 91 steps at 10 Hz: 10 past, 1 current, 80 future.
+WOMD_NUM_STEPS = 91
+# tf.Example WOMD records have fixed-size tensors of these lengths.
+WOMD_MAX_OBJECTS = 128
+WOMD_MAX_RG_POINTS = 20000
+
+
+class ConfigError(ValueError):
+    """``params.yaml`` does not match the schema; the message names the key."""
+
+
+def param(
+    default: Any = dataclasses.MISSING,
+    *,
+    min: float | None = None,
+    max: float | None = None,
+    gt: float | None = None,
+    lt: float | None = None,
+    nonempty: bool = False,
+    default_factory: Any = dataclasses.MISSING,
+) -> Any:
+    """A dataclass field carrying the range constraints the loader enforces."""
+    bounds = {"min": min, "max": max, "gt": gt, "lt": lt}
+    # `is not None`, not truthiness: a bound of 0 is a real bound.
+    meta: dict[str, Any] = {k: v for k, v in bounds.items() if v is not None}
+    if nonempty:
+        meta["nonempty"] = True
+    return field(default=default, default_factory=default_factory, metadata=meta)
+
+
+class Section:
+    """Base of every parameter section: attribute access plus a few helpers."""
+
+    def section(self, name: str) -> Any:
+        """Return a nested section by (dotted) name, e.g. ``"sim.dynamics"``."""
+        node: Any = self
+        walked = []
+        for part in name.split("."):
+            known = [f.name for f in dataclasses.fields(node)] if isinstance(node, Section) else []
+            if part not in known:
+                raise ConfigError(
+                    _unknown_key_message(".".join(walked + [part]), part, known, ".".join(walked))
+                )
+            node = getattr(node, part)
+            walked.append(part)
+        return node
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain nested dict, e.g. for logging the run's parameters."""
+        return dataclasses.asdict(self)  # type: ignore[call-overload]
+
+    def _validate(self, prefix: str) -> None:
+        """Cross-field checks; override in sections that need them."""
+
+
+# --------------------------------------------------------------------------
+# Sections. Defaults follow the paper; where the paper is silent the choice is
+# documented next to the field.
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class WomdFiles(Section):
+    # Glob patterns, relative to the repository root (DVC runs stages there).
+    # The defaults point at the small synthetic set the pipeline generates, so
+    # `dvc repro` works without a WOMD download; point them at real
+    # `training_tfexample` / `validation_tfexample` shards for real runs.
+    train: str = param("data/synth/train/*.tfrecord", nonempty=True)
+    validation: str = param("data/synth/validation/*.tfrecord", nonempty=True)
+
+
+@dataclass(frozen=True)
+class Data(Section):
+    womd: WomdFiles = field(default_factory=WomdFiles)
+    # Object rows and roadgraph points kept per scenario; the records hold
+    # 128 and 20000, so these can only cut down, never pad up.
+    max_num_objects: int = param(WOMD_MAX_OBJECTS, min=1, max=WOMD_MAX_OBJECTS)
+    max_num_rg_points: int = param(WOMD_MAX_RG_POINTS, min=1, max=WOMD_MAX_RG_POINTS)
+    # What a corrupt or malformed record does: stop the run, or be skipped
+    # (and counted) so one bad shard does not kill a long job.
+    on_error: Literal["raise", "skip"] = "raise"
+
+
+@dataclass(frozen=True)
+class Dynamics(Section):
+    # Bicycle model as in Waymax's InvertibleBicycleModel.
+    dt: float = param(0.1, gt=0.0, max=1.0)  # seconds per step; WOMD logs are 10 Hz
+    max_accel: float = param(6.0, gt=0.0)  # m/s^2, bound on |acceleration|
+    max_steering: float = param(0.3, gt=0.0)  # 1/m, bound on |curvature|
+
+
+@dataclass(frozen=True)
+class Sim(Section):
+    # Steps of log replayed before control starts: 10 past + 1 current, so
+    # the policy sees the 10-step history the paper's observation uses.
+    init_steps: int = param(11, min=1, max=WOMD_NUM_STEPS - 1)
+    # "Navigate from A to B within 80 steps" (paper, Sec. VI).
+    rollout_steps: int = param(80, min=1, max=80)
+    dynamics: Dynamics = field(default_factory=Dynamics)
+
+    def _validate(self, prefix: str) -> None:
+        if self.init_steps + self.rollout_steps > WOMD_NUM_STEPS:
+            raise ConfigError(
+                f"{_join(prefix, 'rollout_steps')}: init_steps + rollout_steps = "
+                f"{self.init_steps + self.rollout_steps}, but a scenario has only "
+                f"{WOMD_NUM_STEPS} steps; allowed: init_steps + rollout_steps <= {WOMD_NUM_STEPS}"
+            )
+
+
+@dataclass(frozen=True)
+class Reward(Section):
+    # Per-step reward, paper eqs. (3)-(5): +imitation while the ego stays within
+    # imitation_threshold_m of its logged position, plus the off-road and
+    # overlap penalties. Overlap is five times off-road by the paper's design.
+    imitation: float = param(1.0, min=0.0)
+    imitation_threshold_m: float = param(0.2, gt=0.0)
+    offroad: float = param(-2.0, max=0.0)
+    overlap: float = param(-10.0, max=0.0)
+    # The paper's return-to-go is an undiscounted sum; kept as a knob.
+    discount: float = param(1.0, min=0.0, max=1.0)
+
+
+@dataclass(frozen=True)
+class Params(Section):
+    """The whole of ``params.yaml``."""
+
+    seed: int = param(0, min=0)
+    data: Data = field(default_factory=Data)
+    sim: Sim = field(default_factory=Sim)
+    reward: Reward = field(default_factory=Reward)
+
+
+# --------------------------------------------------------------------------
+# Loader
+# --------------------------------------------------------------------------
+
+
+def load_params(path: str | Path = "params.yaml") -> Params:
+    """Read and validate a parameter file (relative paths from the cwd)."""
+    path = Path(path)
+    text = path.read_text(encoding="utf-8")
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    return from_dict(Params, {} if raw is None else raw)
+
+
+def from_dict(cls: type, raw: Any, prefix: str = "") -> Any:
+    """Build section ``cls`` from plain data; ``prefix`` is its dotted key."""
+    if raw is None:
+        # `section:` with every key commented out reads as null: all defaults.
+        raw = {}
+    if not isinstance(raw, Mapping):
+        raise ConfigError(
+            f"{prefix or '<top level>'}: expected a mapping of keys "
+            f"({', '.join(_field_names(cls))}), got {_describe(raw)}"
+        )
+    known = _field_names(cls)
+    for key in raw:
+        if key not in known:
+            raise ConfigError(_unknown_key_message(_join(prefix, str(key)), str(key), known, prefix))
+    hints = _hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        key = _join(prefix, f.name)
+        if f.name in raw:
+            kwargs[f.name] = _convert(hints[f.name], raw[f.name], key, f.metadata)
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(f"{key}: required key is missing")
+    obj = cls(**kwargs)
+    obj._validate(prefix)
+    return obj
+
+
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    # Resolved once per class: annotations are strings under
+    # `from __future__ import annotations`.
+    return get_type_hints(cls)
+
+
+def _field_names(cls: type) -> list[str]:
+    return [f.name for f in dataclasses.fields(cls) if f.init]
+
+
+def _convert(tp: Any, value: Any, key: str, meta: Mapping[str, Any]) -> Any:
+    origin = get_origin(tp)
+    if tp is Any:
+        return value
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, value, key)
+    if origin is Union or origin is types.UnionType:
+        return _convert_union(tp, value, key, meta)
+    if origin is Literal:
+        choices = get_args(tp)
+        # Compare types too: in Python True == 1, but YAML `true` is not `1`.
+        if not any(type(value) is type(c) and value == c for c in choices):
+            allowed = ", ".join(repr(c) for c in choices)
+            raise ConfigError(f"{key}: {_describe(value)} is not allowed; allowed: one of {allowed}")
+        return value
+    if origin is tuple:
+        return _convert_tuple(tp, value, key, meta)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected bool (true/false), got {_describe(value)}")
+        return value
+    if tp is int:
+        # bool is a subclass of int; `true` for a count is almost surely a mistake.
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected int, got {_describe(value)}")
+        _check_range(value, key, meta)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected float, got {_describe(value)}")
+        value = float(value)
+        _check_range(value, key, meta)
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected str, got {_describe(value)}")
+        if meta.get("nonempty") and not value:
+            raise ConfigError(f"{key}: must not be empty")
+        return value
+    # A schema bug, not a user error: fail loudly for the developer.
+    raise TypeError(f"{key}: config field type {tp!r} is not supported by the loader")
+
+
+def _convert_union(tp: Any, value: Any, key: str, meta: Mapping[str, Any]) -> Any:
+    args = get_args(tp)
+    if value is None and type(None) in args:
+        return None
+    options = [a for a in args if a is not type(None)]
+    errors = []
+    for option in options:
+        try:
+            return _convert(option, value, key, meta)
+        except ConfigError as exc:
+            errors.append(str(exc))
+    if len(errors) == 1:
+        raise ConfigError(errors[0] + (" or null" if type(None) in args else ""))
+    raise ConfigError(f"{key}: {_describe(value)} matches none of the allowed types: " + "; ".join(errors))
+
+
+def _convert_tuple(tp: Any, value: Any, key: str, meta: Mapping[str, Any]) -> tuple:
+    # YAML has lists, not tuples; tuples keep the frozen config immutable.
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"{key}: expected a list, got {_describe(value)}")
+    args = get_args(tp)
+    if len(args) == 2 and args[1] is Ellipsis:
+        item_types = [args[0]] * len(value)
+    else:
+        if len(value) != len(args):
+            raise ConfigError(f"{key}: expected a list of {len(args)} items, got {len(value)}")
+        item_types = list(args)
+    if meta.get("nonempty") and not value:
+        raise ConfigError(f"{key}: must not be empty")
+    return tuple(_convert(t, v, f"{key}[{i}]", {}) for i, (t, v) in enumerate(zip(item_types, value)))
+
+
+def _check_range(value: float, key: str, meta: Mapping[str, Any]) -> None:
+    if isinstance(value, float) and math.isnan(value):
+        # NaN compares False with everything and would slip past any bound.
+        raise ConfigError(f"{key}: NaN is not allowed")
+    lo, hi = meta.get("min"), meta.get("max")
+    gt, lt = meta.get("gt"), meta.get("lt")
+    ok = (
+        (lo is None or value >= lo)
+        and (hi is None or value <= hi)
+        and (gt is None or value > gt)
+        and (lt is None or value < lt)
+    )
+    if not ok:
+        raise ConfigError(f"{key}: {value!r} is out of range; allowed: {_range_text(meta)}")
+
+
+def _range_text(meta: Mapping[str, Any]) -> str:
+    parts = []
+    if meta.get("gt") is not None:
+        parts.append(f"{meta['gt']} < ")
+    elif meta.get("min") is not None:
+        parts.append(f"{meta['min']} <= ")
+    parts.append("value")
+    if meta.get("lt") is not None:
+        parts.append(f" < {meta['lt']}")
+    elif meta.get("max") is not None:
+        parts.append(f" <= {meta['max']}")
+    return "".join(parts)
+
+
+def _unknown_key_message(dotted: str, key: str, known: list[str], prefix: str = "") -> str:
+    where = prefix or "the top level"
+    msg = f"{dotted}: unknown key"
+    close = difflib.get_close_matches(key, known, n=1)
+    msg += f"; did you mean '{close[0]}'?" if close else "."
+    return msg + f" Known keys in {where}: {', '.join(known)}"
+
+
+def _join(prefix: str, name: str) -> str:
+    return f"{prefix}.{name}" if prefix else name
+
+
+def _describe(value: Any) -> str:
+    if value is None:
+        return "null"
+    return f"{type(value).__name__} {value!r}"

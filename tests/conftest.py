@@ -1,0 +1,46 @@
+"""Shared fixtures and test-wide environment.
+
+The environment is set here, at import time, because conftest.py is imported
+before any test module: JAX and TensorFlow-style logging read these variables
+once, when they load.
+"""
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+# Tests are meant to be deterministic and runnable anywhere, so they use the
+# CPU unless the caller asks for a platform explicitly (e.g. on a GPU box).
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+# Real scenarios live outside the repository (their licence forbids copying
+# them in): by default in ../shared beside the checkout.
+SHARED_DIR = REPO_ROOT.parent / "shared"
+
+
+def _existing_dir(path: Path, what: str) -> Path:
+    if not path.is_dir() or not any(path.iterdir()):
+        pytest.skip(f"{what} not found at {path}")
+    return path
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    return REPO_ROOT
+
+
+@pytest.fixture(scope="session")
+def womd_dir() -> Path:
+    """Directory of real WOMD tf.Example scenarios ($PIDT_WOMD_DIR overrides)."""
+    path = Path(os.environ.get("PIDT_WOMD_DIR", SHARED_DIR / "data" / "womd"))
+    return _existing_dir(path, "real WOMD scenarios (set PIDT_WOMD_DIR)")
+
+
+@pytest.fixture(scope="session")
+def reference_dir() -> Path:
+    """Per-scenario numbers computed by the original Waymax ($PIDT_REFERENCE_DIR overrides)."""
+    path = Path(os.environ.get("PIDT_REFERENCE_DIR", SHARED_DIR / "reference"))
+    return _existing_dir(path, "Waymax reference outputs (set PIDT_REFERENCE_DIR)")
