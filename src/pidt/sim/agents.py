@@ -1,0 +1,214 @@
+"""Agents: pure functions from the simulator state to the next controllable
+fields of the objects they control.
+
+An Actor is a pair of pure functions, `init(state) -> carry` and
+`step(state, carry) -> (AgentOutput, carry)`, so that stateful policies (a
+Decision Transformer's context) and stateless agents share one interface.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, NamedTuple
+
+import jax.numpy as jnp
+from flax import struct
+
+from pidt.sim import geometry
+from pidt.sim.dynamics import DT, BicycleModel, Kinematics, kinematics_at
+from pidt.sim.state import SimState
+
+
+@struct.dataclass
+class AgentOutput:
+    update: Kinematics  # [O] next controllable fields
+    controlled: jnp.ndarray  # [O] bool: which objects this agent drives
+    action: jnp.ndarray  # [O, A] the dynamics action (zeros where not applicable)
+    action_valid: jnp.ndarray  # [O] bool
+
+
+class Actor(NamedTuple):
+    init: Callable[[SimState], Any]
+    step: Callable[[SimState, Any], tuple[AgentOutput, Any]]
+
+
+def stateless(fn: Callable[[SimState], AgentOutput]) -> Actor:
+    return Actor(init=lambda state: (), step=lambda state, carry: (fn(state), carry))
+
+
+def combine(*actors: Actor) -> Actor:
+    """Runs all actors; a later actor wins where two control the same object."""
+
+    def init(state):
+        return tuple(a.init(state) for a in actors)
+
+    def step(state, carry):
+        outs, carries = [], []
+        for actor, c in zip(actors, carry):
+            out, c = actor.step(state, c)
+            outs.append(out)
+            carries.append(c)
+        merged = outs[0]
+        for out in outs[1:]:
+            pick = lambda mine, theirs: jnp.where(
+                out.controlled.reshape(out.controlled.shape + (1,) * (mine.ndim - 1)), mine, theirs)
+            width = max(merged.action.shape[-1], out.action.shape[-1])
+            pad = lambda a: jnp.pad(a, [(0, 0)] * (a.ndim - 1) + [(0, width - a.shape[-1])])
+            merged = AgentOutput(
+                update=Kinematics(*(pick(getattr(out.update, f), getattr(merged.update, f))
+                                    for f in ("x", "y", "yaw", "vel_x", "vel_y", "valid"))),
+                controlled=merged.controlled | out.controlled,
+                action=pick(pad(out.action), pad(merged.action)),
+                action_valid=pick(out.action_valid, merged.action_valid),
+            )
+        return merged, tuple(carries)
+
+    return Actor(init, step)
+
+
+def sdc_mask(state: SimState):
+    return state.object_metadata.is_sdc
+
+
+def dynamics_output(state: SimState, dynamics, action, action_valid, controlled) -> AgentOutput:
+    """Applies a dynamics model's action to the current state."""
+    update = dynamics.forward(state.current, action, action_valid)
+    return AgentOutput(update, controlled, action, action_valid)
+
+
+def expert_output(state: SimState, dynamics=BicycleModel(), controlled=None) -> AgentOutput:
+    """The expert: the dynamics inverse from the current sim state to the log's
+    next state (closed-loop tracking; position error is not corrected)."""
+    controlled = sdc_mask(state) if controlled is None else controlled
+    nxt = kinematics_at(state.log_trajectory, jnp.minimum(state.timestep + 1, state.num_steps - 1))
+    action, valid = dynamics.inverse(state.current, nxt)
+    return dynamics_output(state, dynamics, action, valid, controlled)
+
+
+def expert_actor(dynamics=BicycleModel(), controlled_fn=sdc_mask) -> Actor:
+    return stateless(lambda s: expert_output(s, dynamics, controlled_fn(s)))
+
+
+def log_playback_actor() -> Actor:
+    """Controls nothing: every object replays its log."""
+
+    def fn(state):
+        cur = state.current
+        zeros = jnp.zeros_like(cur.x)
+        return AgentOutput(cur, jnp.zeros_like(cur.valid), zeros[:, None], jnp.zeros_like(cur.valid))
+
+    return stateless(fn)
+
+
+def constant_velocity_output(state: SimState, controlled) -> AgentOutput:
+    """Keeps the current velocity and yaw."""
+    cur = state.current
+    update = cur.replace(x=cur.x + cur.vel_x * DT, y=cur.y + cur.vel_y * DT)
+    zeros = jnp.zeros_like(cur.x)
+    return AgentOutput(update, controlled, zeros[:, None], cur.valid)
+
+
+def constant_velocity_actor(controlled_fn=sdc_mask) -> Actor:
+    return stateless(lambda s: constant_velocity_output(s, controlled_fn(s)))
+
+
+# ---------------------------------------------------------------------------
+# IDM route policy
+
+
+@dataclasses.dataclass(frozen=True)
+class IDMParams:
+    desired_vel: float = 30.0
+    min_spacing: float = 2.0
+    safe_time_headway: float = 2.0
+    max_accel: float = 2.0
+    max_decel: float = 4.0
+    delta: float = 4.0
+    lookahead_points: int = 10
+    lookahead_distance: float = 10.0
+    reached_end_tolerance: float = 0.05
+    max_distance_from_log: float = 5.0
+
+
+def idm_controlled_mask(state: SimState):
+    """Objects IDM drives: every non-SDC object whose box does not overlap
+    another at log step 0.  Validity is ignored on purpose (Waymax does the
+    same), so objects absent at step 0, all parked at the fill position,
+    overlap each other and replay the log."""
+    log = state.log_trajectory
+    corners = geometry.box_corners(log.x[:, 0], log.y[:, 0], log.yaw[:, 0], log.length[:, 0],
+                                   log.width[:, 0])
+    pairs = geometry.pairwise_overlap(corners, log.yaw[:, 0])
+    pairs = pairs & ~jnp.eye(pairs.shape[0], dtype=bool)
+    return ~state.object_metadata.is_sdc & ~pairs.any(axis=1)
+
+
+def idm_output(state: SimState, controlled, p: IDMParams = IDMParams()) -> AgentOutput:
+    cur = state.current
+    num = cur.x.shape[0]
+    speed = cur.speed
+    t = state.timestep
+    length = state.sim_trajectory.length[:, t]
+    width = state.sim_trajectory.width[:, t]
+
+    # Leader: the first of the agent's box and its 10 forward copies (1 m apart)
+    # that overlaps another valid object's current box.
+    spacing = p.lookahead_distance / p.lookahead_points
+    distances = jnp.arange(p.lookahead_points + 1, dtype=jnp.float32) * spacing  # [K]
+    corners = geometry.box_corners(cur.x, cur.y, cur.yaw, length, width)
+    hits = geometry.lookahead_overlap(corners, cur.yaw, distances)  # [K, i, j]
+    hits = hits & cur.valid[None, :, None] & cur.valid[None, None, :] & ~jnp.eye(num, dtype=bool)
+    hit_at = hits.any(axis=-1)  # [K, i]
+    has_leader = hit_at.any(axis=0)
+    first = jnp.argmax(hit_at, axis=0)  # [i]
+    lead_dist = jnp.where(first == 0, 0.1, distances[first])
+    first_hits = jnp.take_along_axis(hits, first[None, :, None], axis=0)[0]  # [i, j]
+    lead_speed = jnp.min(jnp.where(first_hits, speed[None, :], jnp.inf), axis=-1)
+    lead_speed = jnp.where(has_leader, lead_speed, 0.0)
+
+    dv = speed - lead_speed
+    s_star = p.min_spacing + jnp.maximum(
+        0.0, speed * p.safe_time_headway + speed * dv / (2 * jnp.sqrt(p.max_accel * p.max_decel)))
+    s_star = jnp.where(has_leader, s_star, 0.0)
+    s = jnp.where(has_leader, lead_dist, 1.0)
+    accel = p.max_accel * (1 - (speed / p.desired_vel) ** p.delta - (s_star / s) ** 2)
+    new_speed = jnp.maximum(0.0, speed + DT * accel)
+
+    # Move along the agent's own log: advance along the current heading, snap
+    # to the line through the nearest logged point along its yaw.
+    travel = (new_speed + speed) / 2 * DT
+    cx = cur.x + travel * jnp.cos(cur.yaw)
+    cy = cur.y + travel * jnp.sin(cur.yaw)
+    log = state.log_trajectory
+    d = jnp.sqrt((log.x - cx[:, None]) ** 2 + (log.y - cy[:, None]) ** 2)
+    d = jnp.where(log.valid, d, jnp.inf)
+    near = jnp.argmin(d, axis=-1)
+    take = lambda a, i: jnp.take_along_axis(a, i[:, None], axis=-1)[:, 0]
+    px, py, pyaw = take(log.x, near), take(log.y, near), take(log.yaw, near)
+    hx, hy = jnp.cos(pyaw), jnp.sin(pyaw)
+    along = (cx - px) * hx + (cy - py) * hy
+    nx, ny = px + along * hx, py + along * hy
+    last = log.valid.shape[-1] - 1 - jnp.argmax(log.valid[:, ::-1], axis=-1)
+    to_end = jnp.sqrt((px - take(log.x, last)) ** 2 + (py - take(log.y, last)) ** 2)
+    off_log = jnp.sqrt((cx - px) ** 2 + (cy - py) ** 2)
+    reached_end = (to_end < p.reached_end_tolerance) | (off_log > p.max_distance_from_log)
+    vx = jnp.where(reached_end, cur.vel_x, new_speed * jnp.cos(cur.yaw))
+    vy = jnp.where(reached_end, cur.vel_y, new_speed * jnp.sin(cur.yaw))
+
+    fill = lambda a: jnp.where(cur.valid, a, -1.0)
+    update = Kinematics(fill(nx), fill(ny), fill(pyaw), fill(vx), fill(vy), cur.valid)
+    zeros = jnp.zeros_like(cur.x)
+    return AgentOutput(update, controlled, zeros[:, None], cur.valid)
+
+
+def idm_actor(p: IDMParams = IDMParams(), controlled_fn=idm_controlled_mask) -> Actor:
+    """IDM route policy for the objects `controlled_fn` selects (by default the
+    non-SDC objects not overlapping at step 0).  The mask is fixed at init."""
+
+    def init(state):
+        return controlled_fn(state)
+
+    def step(state, mask):
+        return idm_output(state, mask, p), mask
+
+    return Actor(init, step)

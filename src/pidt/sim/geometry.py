@@ -1,0 +1,86 @@
+"""Planar box geometry: corners and the separating-axis overlap test.
+
+Boxes are (x, y, yaw, length, width).  Corner order follows Waymax
+(front-right, front-left, rear-left, rear-right: counter-clockwise).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def wrap_angle(a):
+    return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+def box_corners(x, y, yaw, length, width):
+    """[...] box fields -> [..., 4, 2] corners."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    hl, hw = length / 2, width / 2
+    fr = jnp.stack([hl * c + hw * s, hl * s - hw * c], axis=-1)
+    fl = jnp.stack([hl * c - hw * s, hl * s + hw * c], axis=-1)
+    offsets = jnp.stack([fr, fl, -fr, -fl], axis=-2)
+    return offsets + jnp.stack([x, y], axis=-1)[..., None, :]
+
+
+def _project(points, yaw):
+    """Rotate points [..., 2] by -yaw: coordinates along the box's axes."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    u = c * points[..., 0] + s * points[..., 1]
+    v = -s * points[..., 0] + c * points[..., 1]
+    return jnp.stack([u, v], axis=-1)
+
+
+def _intervals_overlap(min_a, max_a, min_b, max_b):
+    # Strict: boxes that only touch do not overlap.
+    return (jnp.minimum(max_a, max_b) - jnp.maximum(min_a, min_b)) > 0
+
+
+def pairwise_projections(corners, yaw):
+    """Every box's corner intervals along every box's axes.
+
+    corners [O, 4, 2], yaw [O] -> (lo, hi) each [O_frame, O_box, 2]:
+    the extent of box j along the two axes of box i.
+    """
+    # proj[i, j, c, :] = corner c of box j rotated into box i's frame.
+    proj = _project(corners[None, :, :, :], yaw[:, None, None])
+    return proj.min(axis=-2), proj.max(axis=-2)
+
+
+def pairwise_overlap(corners, yaw):
+    """[O, 4, 2], [O] -> [O, O] bool: box i and box j overlap (diagonal True)."""
+    lo, hi = pairwise_projections(corners, yaw)
+    own_lo = jnp.diagonal(lo, axis1=0, axis2=1).T  # [O, 2]: box i in its own frame
+    own_hi = jnp.diagonal(hi, axis1=0, axis2=1).T
+    in_frame = _intervals_overlap(own_lo[:, None], own_hi[:, None], lo, hi).all(axis=-1)
+    return in_frame & in_frame.T
+
+
+def lookahead_overlap(corners, yaw, distances):
+    """Boxes moved forward along their own heading against the unmoved boxes.
+
+    corners [O, 4, 2], yaw [O], distances [K] -> [K, O_moved, O_other] bool:
+    box i translated by distances[k] along yaw[i] overlaps box j.  Uses the
+    fact that a translation shifts a projected interval by the projection of
+    the translation, so the corners are rotated once for all K.
+    """
+    lo, hi = pairwise_projections(corners, yaw)  # [frame, box, 2]
+    heading = jnp.stack([jnp.cos(yaw), jnp.sin(yaw)], axis=-1)  # [O, 2]
+    # shift[f, i] = box i's unit heading in frame f.
+    shift = _project(heading[None, :, :], yaw[:, None])  # [O_frame, O_box, 2]
+    d = distances[:, None, None, None]
+    # Frame of the moved box i: its own interval shifts, box j's does not.
+    own_lo = jnp.diagonal(lo, axis1=0, axis2=1).T  # [O, 2]
+    own_hi = jnp.diagonal(hi, axis1=0, axis2=1).T
+    own_shift = jnp.diagonal(shift, axis1=0, axis2=1).T  # [O, 2]
+    moved_lo = own_lo[None, :, None] + d * own_shift[None, :, None]
+    moved_hi = own_hi[None, :, None] + d * own_shift[None, :, None]
+    in_moved = _intervals_overlap(moved_lo, moved_hi, lo[None], hi[None]).all(-1)  # [K, i, j]
+    # Frame of the other box j: box i's interval shifts by its heading in j's frame.
+    # lo[j, i] is box i in frame j; transpose to index [i, j].
+    i_in_j_lo = jnp.swapaxes(lo, 0, 1)[None] + d * jnp.swapaxes(shift, 0, 1)[None]
+    i_in_j_hi = jnp.swapaxes(hi, 0, 1)[None] + d * jnp.swapaxes(shift, 0, 1)[None]
+    j_own_lo = own_lo[None, None, :, :]
+    j_own_hi = own_hi[None, None, :, :]
+    in_other = _intervals_overlap(i_in_j_lo, i_in_j_hi, j_own_lo, j_own_hi).all(-1)
+    return in_moved & in_other

@@ -1,0 +1,171 @@
+"""Per-object metrics of the state at its current timestep, as in Waymax.
+
+Each metric returns MetricResult(value [O] float32, valid [O] bool).  Rates in
+reports are means of `value` over entries where `valid` is true; for offroad
+the caller also masks with object validity (Waymax's offroad flag is always
+true, a quirk kept here; `strict=True` masks it).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from flax import struct
+
+from pidt.sim import geometry
+from pidt.sim.dynamics import BicycleModel, kinematics_at
+from pidt.sim.state import SimState
+
+INFEASIBLE_ACCEL = 10.4
+INFEASIBLE_STEERING = 0.3
+INFEASIBLE_EPS = 1e-3
+OFFROAD_Z_STRETCH = 2.0
+
+
+@struct.dataclass
+class MetricResult:
+    value: jnp.ndarray  # [O] float32
+    valid: jnp.ndarray  # [O] bool
+
+
+def _boxes_at(state: SimState, t):
+    traj = state.sim_trajectory
+    take = lambda a: jnp.take(a, t, axis=-1)
+    return (take(traj.x), take(traj.y), take(traj.yaw), take(traj.length), take(traj.width),
+            take(traj.valid))
+
+
+def overlap(state: SimState) -> MetricResult:
+    """1.0 where a valid other object's box overlaps this one at t."""
+    x, y, yaw, length, width, valid = _boxes_at(state, state.timestep)
+    corners = geometry.box_corners(x, y, yaw, length, width)
+    pairs = geometry.pairwise_overlap(corners, yaw)
+    pairs = pairs & valid[:, None] & ~jnp.eye(x.shape[-1], dtype=bool)
+    return MetricResult(pairs.any(axis=0).astype(jnp.float32), valid)
+
+
+def signed_distance_to_edges(state: SimState, qx, qy, qz):
+    """Signed distance [Q] of query points to the road edge; positive = offroad.
+
+    Nearest edge point P by 3-D distance with z stretched by 2; the sign is the
+    side of P's direction (or of the previous point's, if on the same polyline
+    and more to the left), as in Waymax's offroad metric.
+    """
+    e = state.road_edges
+    dx = qx[:, None] - e.x[None, :]
+    dy = qy[:, None] - e.y[None, :]
+    dz = (qz[:, None] - e.z[None, :]) * OFFROAD_Z_STRETCH
+    d2 = jnp.where(e.valid[None, :], dx * dx + dy * dy + dz * dz, jnp.inf)
+    nearest = jnp.argmin(d2, axis=-1)
+    rx, ry = qx - e.x[nearest], qy - e.y[nearest]
+    cross_p = rx * e.dir_y[nearest] - ry * e.dir_x[nearest]
+    cross_q = rx * e.prev_dir_y[nearest] - ry * e.prev_dir_x[nearest]
+    use_q = e.same_id_as_prev[nearest] & (cross_q < cross_p)
+    sign = jnp.sign(jnp.where(use_q, cross_q, cross_p))
+    return jnp.sqrt(rx * rx + ry * ry) * sign
+
+
+def offroad(state: SimState, strict: bool = False) -> MetricResult:
+    """1.0 where any box corner lies off the road (right of a road edge)."""
+    x, y, yaw, length, width, valid = _boxes_at(state, state.timestep)
+    z = jnp.take(state.sim_trajectory.z, state.timestep, axis=-1)
+    corners = geometry.box_corners(x, y, yaw, length, width)  # [O, 4, 2]
+    num = x.shape[-1]
+    qz = jnp.broadcast_to(z[:, None], (num, 4)).reshape(-1)
+    dist = signed_distance_to_edges(state, corners[..., 0].reshape(-1),
+                                    corners[..., 1].reshape(-1), qz).reshape(num, 4)
+    value = (dist > 0.0).any(axis=-1).astype(jnp.float32)
+    return MetricResult(value, valid if strict else jnp.ones_like(valid))
+
+
+def log_divergence(state: SimState) -> MetricResult:
+    t = state.timestep
+    sim = kinematics_at(state.sim_trajectory, t)
+    log = kinematics_at(state.log_trajectory, t)
+    dist = jnp.sqrt((sim.x - log.x) ** 2 + (sim.y - log.y) ** 2)
+    return MetricResult(dist, sim.valid & log.valid)
+
+
+def kinematic_infeasibility(state: SimState, dynamics: BicycleModel = BicycleModel(),
+                            strict: bool = False) -> MetricResult:
+    """1.0 where the bicycle inverse of t-1 -> t exceeds 10.4 m/s^2 or 0.3 1/m.
+
+    At t = 0 Waymax clamps the start of the slice and tests 0 -> 1 again; that
+    is kept unless `strict`, which marks t = 0 invalid.
+    """
+    t = state.timestep
+    prev = jnp.maximum(t - 1, 0)
+    cur = jnp.where(t == 0, 1, t)
+    action, valid = dynamics.inverse_raw(kinematics_at(state.sim_trajectory, prev),
+                                         kinematics_at(state.sim_trajectory, cur))
+    bad = (jnp.abs(action[..., 0]) > INFEASIBLE_ACCEL + INFEASIBLE_EPS) | (
+        jnp.abs(action[..., 1]) > INFEASIBLE_STEERING + INFEASIBLE_EPS)
+    if strict:
+        valid = valid & (t > 0)
+    return MetricResult(bad.astype(jnp.float32), valid)
+
+
+def _path_arc_length(px, py, pvalid):
+    """Cumulative arc length [T] of the valid points of a logged path."""
+    seg = jnp.sqrt(jnp.diff(px) ** 2 + jnp.diff(py) ** 2)
+    seg = jnp.where(pvalid[1:] & pvalid[:-1], seg, 0.0)
+    return jnp.concatenate([jnp.zeros(1), jnp.cumsum(seg)])
+
+
+def project_on_path(qx, qy, px, py, pvalid):
+    """Arc length of the projection of (qx, qy) on the polyline through the valid
+    points (px, py); past either end it extrapolates along the end segment."""
+    s = _path_arc_length(px, py, pvalid)
+    # Segments join consecutive valid points; the first and last segment extend
+    # to infinity so overshooting the logged end keeps counting.
+    idx = jnp.arange(px.shape[-1])
+    ax, ay, bx, by = px[:-1], py[:-1], px[1:], py[1:]
+    seg_ok = pvalid[:-1] & pvalid[1:]
+    vx, vy = bx - ax, by - ay
+    seg_len2 = vx * vx + vy * vy
+    good = seg_ok & (seg_len2 > 1e-12)
+    u = ((qx - ax) * vx + (qy - ay) * vy) / jnp.where(good, seg_len2, 1.0)
+    first = jnp.argmax(good)
+    last = good.shape[-1] - 1 - jnp.argmax(good[::-1])
+    lo = jnp.where(idx[:-1] == first, -jnp.inf, 0.0)
+    hi = jnp.where(idx[:-1] == last, jnp.inf, 1.0)
+    u_c = jnp.clip(u, lo, hi)
+    cx, cy = ax + u_c * vx, ay + u_c * vy
+    d2 = jnp.where(good, (qx - cx) ** 2 + (qy - cy) ** 2, jnp.inf)
+    k = jnp.argmin(d2)
+    return s[k] + u_c[k] * jnp.sqrt(seg_len2[k]), good.any()
+
+
+def sdc_progress(state: SimState) -> MetricResult:
+    """Route progress ratio of the SDC along its own logged path.
+
+    Public WOMD has no SDC route, so the route is the logged SDC path:
+    progress = arc length of the SDC's projection on that path, divided by
+    the path's length from its first to its last valid point (1.0 if the log
+    does not move).  Above 1 when the SDC overshoots the logged end.
+    Value on the SDC row, invalid elsewhere.
+    """
+    i = state.sdc_index
+    log = state.log_trajectory
+    px, py, pv = log.x[i], log.y[i], log.valid[i]
+    now = kinematics_at(state.sim_trajectory, state.timestep)
+    s_now, ok = project_on_path(now.x[i], now.y[i], px, py, pv)
+    total = _path_arc_length(px, py, pv)[-1]
+    progress = jnp.where(total > 0, s_now / jnp.where(total > 0, total, 1.0), 1.0)
+    is_sdc = jnp.arange(log.x.shape[0]) == i
+    value = jnp.where(is_sdc, progress, 0.0).astype(jnp.float32)
+    return MetricResult(value, is_sdc & ok & now.valid[i])
+
+
+def all_metrics(state: SimState, names=("overlap", "offroad", "log_divergence",
+                                        "kinematic_infeasibility")) -> dict:
+    table = {
+        "overlap": overlap,
+        "offroad": offroad,
+        "log_divergence": log_divergence,
+        "kinematic_infeasibility": kinematic_infeasibility,
+        "sdc_progress": sdc_progress,
+    }
+    unknown = set(names) - set(table)
+    if unknown:
+        raise ValueError(f"unknown metrics {sorted(unknown)}; known: {sorted(table)}")
+    return {name: table[name](state) for name in names}

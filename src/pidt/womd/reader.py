@@ -1,0 +1,247 @@
+"""Streams WOMD tf.Example TFRecords into `pidt.datatypes.Scenario` arrays.
+
+Conventions follow Waymax's loader (see docs/sim.md): 128 object rows, 91 steps
+(10 past, 1 current, 80 future), yaw wrapped to [-pi, pi), box sizes replaced by
+their mean over the object's valid steps (-1 if never valid), speed and
+velocity heading recomputed from velocity, unknown type codes mapped to "other".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import os
+from typing import Iterable, Iterator, Sequence
+
+import numpy as np
+from tensorflow_datasets.proto import tf_example_pb2
+
+from pidt import datatypes as dt
+from pidt.womd import features as F
+from pidt.womd.tfrecord import RecordError, scan_records
+
+
+class ScenarioFormatError(ValueError):
+    """A record parsed as tf.Example but does not match the WOMD spec."""
+
+    def __init__(self, source: str, index: int, key: str, reason: str):
+        self.source, self.index, self.key, self.reason = source, index, key, reason
+        super().__init__(f"{source}: record {index}: key '{key}': {reason}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ParsedScenario:
+    scenario_id: str
+    source: str  # file path
+    index: int  # record index in the file
+    scenario: dt.Scenario  # numpy arrays
+
+
+@dataclasses.dataclass
+class SkipReport:
+    """What `on_error="skip"` left out, so a caller can report it."""
+
+    skipped: list = dataclasses.field(default_factory=list)  # [(source, index, reason)]
+
+    @property
+    def count(self) -> int:
+        return len(self.skipped)
+
+
+def expand_paths(patterns: str | os.PathLike | Sequence[str | os.PathLike]) -> list[str]:
+    """Files for paths or globs, sorted within each pattern; a pattern matching
+    nothing is an error (a typo in params.yaml should not read zero files)."""
+    if isinstance(patterns, (str, os.PathLike)):
+        patterns = [patterns]
+    files: list[str] = []
+    for pattern in patterns:
+        pattern = os.fspath(pattern)
+        matches = sorted(glob.glob(pattern)) if glob.has_magic(pattern) else (
+            [pattern] if os.path.exists(pattern) else []
+        )
+        if not matches:
+            raise FileNotFoundError(f"no WOMD files match '{pattern}'")
+        files.extend(matches)
+    return files
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+class _Fields:
+    """Checked access to the features of one record."""
+
+    def __init__(self, example, source: str, index: int):
+        self._features = example.features.feature
+        self.source, self.index = source, index
+
+    def error(self, key: str, reason: str) -> ScenarioFormatError:
+        return ScenarioFormatError(self.source, self.index, key, reason)
+
+    def get(self, feature: F.Feature, num_points: int) -> np.ndarray:
+        if feature.key not in self._features:
+            raise self.error(feature.key, "missing")
+        value = self._features[feature.key]
+        kind = value.WhichOneof("kind")
+        if kind != feature.kind:
+            raise self.error(feature.key, f"stored as {kind}, expected {feature.kind}")
+        values = getattr(value, kind).value
+        expected = feature.length(num_points)
+        if len(values) != expected:
+            raise self.error(feature.key, f"has {len(values)} values, expected {expected}")
+        dtype = np.float32 if kind == "float_list" else np.int64
+        return np.asarray(values, dtype=dtype)
+
+
+def _roadgraph_point_count(fields: _Fields) -> int:
+    key = "roadgraph_samples/valid"
+    if key not in fields._features:
+        raise fields.error(key, "missing")
+    kind = fields._features[key].WhichOneof("kind")
+    return len(getattr(fields._features[key], kind).value) if kind else 0
+
+
+def _pad_or_trim(a: np.ndarray, size: int, fill) -> np.ndarray:
+    if a.shape[0] >= size:
+        return a[:size]
+    pad = np.full((size - a.shape[0],) + a.shape[1:], fill, dtype=a.dtype)
+    return np.concatenate([a, pad], axis=0)
+
+
+def _mean_over_valid(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    count = valid.sum(axis=-1, keepdims=True)
+    total = np.where(valid, values, 0.0).sum(axis=-1, keepdims=True, dtype=np.float64)
+    mean = np.where(count > 0, total / np.maximum(count, 1), -1.0).astype(np.float32)
+    return np.broadcast_to(mean, values.shape).copy()
+
+
+def parse_example(
+    payload: bytes,
+    source: str = "<bytes>",
+    index: int = 0,
+    max_num_rg_points: int | None = None,
+) -> ParsedScenario:
+    """Parses one serialized tf.Example into a Scenario.
+
+    max_num_rg_points: pad (invalid, -1) or trim the roadgraph to this many
+    points; None keeps the record's own count.
+    """
+    example = tf_example_pb2.Example()
+    try:
+        example.ParseFromString(payload)
+    except Exception as e:  # protobuf raises its own DecodeError
+        raise ScenarioFormatError(source, index, "<record>", f"not a tf.Example ({e})") from e
+    fields = _Fields(example, source, index)
+    spec = {f.key: f for f in F.feature_spec()}
+    n = _roadgraph_point_count(fields)
+
+    def get(key):
+        return fields.get(spec[key], n)
+
+    def state(name, dtype=np.float32):
+        parts = [
+            get(f"state/{period}/{name}").reshape(F.NUM_OBJECTS, steps)
+            for period, steps in F.PERIODS
+        ]
+        return np.concatenate(parts, axis=1).astype(dtype)
+
+    def lights(name, dtype):
+        parts = [
+            get(f"traffic_light_state/{period}/{name}").reshape(steps, F.NUM_TRAFFIC_LIGHTS)
+            for period, steps in F.PERIODS
+        ]
+        return np.concatenate(parts, axis=0).T.astype(dtype)  # [L, T]
+
+    valid = state("valid", np.int64) == 1
+    sizes = {k: _mean_over_valid(state(k), valid) for k in ("length", "width", "height")}
+    log = dt.Trajectory(
+        x=state("x"), y=state("y"), z=state("z"),
+        vel_x=state("velocity_x"), vel_y=state("velocity_y"),
+        yaw=wrap_angle(state("bbox_yaw")).astype(np.float32),
+        length=sizes["length"], width=sizes["width"], height=sizes["height"],
+        valid=valid,
+        timestamp_micros=state("timestamp_micros", np.int64).astype(np.int32),
+    )
+
+    types = get("state/type").astype(np.int32)
+    types = np.where((types >= dt.OBJECT_UNSET) & (types <= dt.OBJECT_OTHER), types,
+                     dt.OBJECT_OTHER).astype(np.int32)
+    ttp = get("state/tracks_to_predict")
+    meta = dt.ObjectMetadata(
+        ids=get("state/id").astype(np.int32),
+        object_types=types,
+        is_sdc=get("state/is_sdc") == 1,
+        is_modeled=ttp == 1,
+        is_valid=ttp != -1,
+        objects_of_interest=get("state/objects_of_interest") == 1,
+    )
+
+    xyz = get("roadgraph_samples/xyz").reshape(n, 3)
+    direction = get("roadgraph_samples/dir").reshape(n, 3)
+    rg_types = get("roadgraph_samples/type").astype(np.int32)
+    rg_types = np.where((rg_types >= 0) & (rg_types <= dt.RG_MAX_KNOWN_TYPE), rg_types,
+                        dt.RG_UNKNOWN).astype(np.int32)
+    rg_ids = get("roadgraph_samples/id").astype(np.int32)
+    rg_valid = get("roadgraph_samples/valid") == 1
+    size = n if max_num_rg_points is None else max_num_rg_points
+    xyz = _pad_or_trim(xyz, size, -1.0)
+    direction = _pad_or_trim(direction, size, -1.0)
+    roadgraph = dt.RoadgraphPoints(
+        x=xyz[:, 0].copy(), y=xyz[:, 1].copy(), z=xyz[:, 2].copy(),
+        dir_x=direction[:, 0].copy(), dir_y=direction[:, 1].copy(), dir_z=direction[:, 2].copy(),
+        types=_pad_or_trim(rg_types, size, -1),
+        ids=_pad_or_trim(rg_ids, size, -1),
+        valid=_pad_or_trim(rg_valid, size, False),
+    )
+
+    traffic = dt.TrafficLights(
+        x=lights("x", np.float32), y=lights("y", np.float32), z=lights("z", np.float32),
+        state=lights("state", np.int32), lane_ids=lights("id", np.int32),
+        valid=lights("valid", np.int64) == 1,
+    )
+
+    id_feature = example.features.feature.get(F.SCENARIO_ID_KEY)
+    if id_feature is not None and id_feature.bytes_list.value:
+        scenario_id = id_feature.bytes_list.value[0].decode("utf-8", "replace")
+    else:
+        scenario_id = f"{os.path.splitext(os.path.basename(source))[0]}_{index}"
+    return ParsedScenario(
+        scenario_id=scenario_id, source=source, index=index,
+        scenario=dt.Scenario(log_trajectory=log, object_metadata=meta,
+                             roadgraph_points=roadgraph, log_traffic_light=traffic),
+    )
+
+
+def read_scenarios(
+    patterns: str | os.PathLike | Iterable[str | os.PathLike],
+    max_num_rg_points: int | None = None,
+    on_error: str = "raise",
+    report: SkipReport | None = None,
+) -> Iterator[ParsedScenario]:
+    """Streams every scenario of the files matching `patterns`, in order.
+
+    on_error="raise" stops at the first bad record with an error naming the
+    file, record and key; "skip" records it in `report` and goes on.
+    """
+    if on_error not in ("raise", "skip"):
+        raise ValueError(f"on_error must be 'raise' or 'skip', got {on_error!r}")
+    for path in expand_paths(list(patterns) if not isinstance(patterns, (str, os.PathLike))
+                             else patterns):
+        for index, payload, error in scan_records(path):
+            try:
+                if error is not None:
+                    raise error
+                yield parse_example(payload, path, index, max_num_rg_points)
+            except (RecordError, ScenarioFormatError) as e:
+                if on_error == "raise":
+                    raise
+                if report is not None:
+                    report.skipped.append((path, index, str(e)))
+
+
+def stack_scenarios(scenarios: Sequence[dt.Scenario]) -> dt.Scenario:
+    """Stacks scenarios (same roadgraph size) into one batched Scenario."""
+    import jax
+
+    return jax.tree_util.tree_map(lambda *xs: np.stack(xs), *scenarios)
