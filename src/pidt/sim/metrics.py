@@ -8,17 +8,18 @@ true, a quirk kept here; `strict=True` masks it).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from flax import struct
 
 from pidt.sim import geometry
 from pidt.sim.dynamics import BicycleModel, kinematics_at
-from pidt.sim.state import SimState
+from pidt.sim.state import EDGE_CHUNK, Z_STRETCH, SimState
 
 INFEASIBLE_ACCEL = 10.4
 INFEASIBLE_STEERING = 0.3
 INFEASIBLE_EPS = 1e-3
-OFFROAD_Z_STRETCH = 2.0
+OFFROAD_Z_STRETCH = Z_STRETCH
 
 
 @struct.dataclass
@@ -43,6 +44,79 @@ def overlap(state: SimState) -> MetricResult:
     return MetricResult(pairs.any(axis=0).astype(jnp.float32), valid)
 
 
+CANDIDATE_CHUNKS = 16
+UNSURE_BUDGET = 16  # queries per scenario per pass of the exhaustive search
+_BOUND_MARGIN = 0.05  # m; far above float32 rounding of the chunk bounds
+
+
+def _squared_distances(e, qx, qy, qz, idx):
+    """Offroad's nearest-point metric from queries [Q] to edge slots idx [Q, C]."""
+    dx = qx[:, None] - e.x[idx]
+    dy = qy[:, None] - e.y[idx]
+    dz = (qz[:, None] - e.z[idx]) * OFFROAD_Z_STRETCH
+    return jnp.where(e.valid[idx], dx * dx + dy * dy + dz * dz, jnp.inf)
+
+
+def nearest_edge(state: SimState, qx, qy, qz):
+    """Index [Q] of the nearest road-edge slot for each query point.
+
+    Identical to an argmin over every slot (ties go to the lowest slot), with
+    a fraction of the work: exact distances are computed only in the
+    CANDIDATE_CHUNKS chunks with the smallest lower bound.  A query is settled
+    when the best distance found is below the next chunk's bound; the rest are
+    searched over every slot, UNSURE_BUDGET at a time.
+    """
+    e = state.road_edges
+    num_q, num_slots = qx.shape[0], e.x.shape[0]
+    num_chunks = e.chunk_x.shape[0]
+    k = min(CANDIDATE_CHUNKS, num_chunks)
+
+    def full_search(ix):  # argmin over every slot for the queries ix [F]
+        idx = jnp.broadcast_to(jnp.arange(num_slots), (ix.shape[0], num_slots))
+        return jnp.argmin(_squared_distances(e, qx[ix], qy[ix], qz[ix], idx), axis=-1)
+
+    if k == num_chunks:
+        return full_search(jnp.arange(num_q))
+    center = jnp.sqrt((qx[:, None] - e.chunk_x) ** 2 + (qy[:, None] - e.chunk_y) ** 2
+                      + ((qz[:, None] - e.chunk_z) * OFFROAD_Z_STRETCH) ** 2)
+    bound = jnp.where(jnp.isfinite(e.chunk_radius), jnp.maximum(center - e.chunk_radius, 0.0),
+                      jnp.inf)  # [Q, chunks]
+    # Only top_k's indices are used: consuming its values and indices together
+    # makes XLA:CPU fall back to a full sort, many times slower.
+    _, chunk = jax.lax.top_k(-bound, k)
+    # Candidate slots in increasing order, so argmin's first-minimum rule picks
+    # the lowest slot among ties, as the exhaustive argmin would.
+    first = jnp.sort(chunk, axis=-1)
+    slots = (first[:, :, None] * EDGE_CHUNK + jnp.arange(EDGE_CHUNK)).reshape(num_q, -1)
+    d2 = _squared_distances(e, qx, qy, qz, slots)
+    pos = jnp.argmin(d2, axis=-1)
+    slot = jnp.take_along_axis(slots, pos[:, None], axis=-1)[:, 0]
+    best = jnp.take_along_axis(d2, pos[:, None], axis=-1)[:, 0]
+    # Smallest bound among the chunks not searched (ties with the largest
+    # searched bound count as not searched).
+    kth = jnp.max(jnp.take_along_axis(bound, chunk, axis=-1), axis=-1)
+    tied = (bound <= kth[:, None]).sum(axis=-1) > k
+    beyond = jnp.min(jnp.where(bound > kth[:, None], bound, jnp.inf), axis=-1)
+    next_bound = jnp.where(tied, kth, beyond)
+    unsure = ~(jnp.sqrt(best) < next_bound - _BOUND_MARGIN)
+
+    # Settle the unsure queries UNSURE_BUDGET at a time with the exhaustive
+    # search; one pass almost always settles all of them, so the loop (which
+    # under vmap runs until every scenario of the batch is settled) rarely runs.
+    budget = min(UNSURE_BUDGET, num_q)
+
+    def settle(carry):
+        slot, unsure = carry
+        ix = jnp.argsort(~unsure, stable=True)[:budget]
+        todo = unsure[ix]
+        slot = slot.at[ix].set(jnp.where(todo, full_search(ix), slot[ix]))
+        return slot, unsure.at[ix].set(False)
+
+    carry = settle((slot, unsure))  # one pass outside the loop: usually all it takes
+    slot, _ = jax.lax.while_loop(lambda c: c[1].any(), settle, carry)
+    return slot
+
+
 def signed_distance_to_edges(state: SimState, qx, qy, qz):
     """Signed distance [Q] of query points to the road edge; positive = offroad.
 
@@ -51,11 +125,7 @@ def signed_distance_to_edges(state: SimState, qx, qy, qz):
     and more to the left), as in Waymax's offroad metric.
     """
     e = state.road_edges
-    dx = qx[:, None] - e.x[None, :]
-    dy = qy[:, None] - e.y[None, :]
-    dz = (qz[:, None] - e.z[None, :]) * OFFROAD_Z_STRETCH
-    d2 = jnp.where(e.valid[None, :], dx * dx + dy * dy + dz * dz, jnp.inf)
-    nearest = jnp.argmin(d2, axis=-1)
+    nearest = nearest_edge(state, qx, qy, qz)
     rx, ry = qx - e.x[nearest], qy - e.y[nearest]
     cross_p = rx * e.dir_y[nearest] - ry * e.dir_x[nearest]
     cross_q = rx * e.prev_dir_y[nearest] - ry * e.prev_dir_x[nearest]

@@ -26,10 +26,12 @@ class RolloutOutput:
 def _metrics(state, names, init_steps):
     out = M.all_metrics(state, names)
     if "kinematic_infeasibility" in out:
-        # The planning environment reports no infeasibility before the first
-        # simulated transition.
+        # Like Waymax's planning environment: no infeasibility (value 0,
+        # invalid) before the first simulated transition.
         kim = out["kinematic_infeasibility"]
-        out["kinematic_infeasibility"] = kim.replace(valid=kim.valid & (state.timestep >= init_steps))
+        simulated = state.timestep >= init_steps
+        out["kinematic_infeasibility"] = M.MetricResult(jnp.where(simulated, kim.value, 0.0),
+                                                        kim.valid & simulated)
     return out
 
 

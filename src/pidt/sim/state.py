@@ -39,6 +39,14 @@ class RoadEdges:
     prev_dir_y: jnp.ndarray  # [E]
     same_id_as_prev: jnp.ndarray  # [E] bool
     valid: jnp.ndarray  # [E] bool
+    # Consecutive slots grouped in chunks of EDGE_CHUNK points (polylines are
+    # stored in order, so a chunk is a short stretch of road edge), each with
+    # a bounding sphere in the offroad metric (z stretched): nearest-point
+    # queries skip chunks that cannot hold the nearest point.
+    chunk_x: jnp.ndarray  # [E / EDGE_CHUNK]
+    chunk_y: jnp.ndarray
+    chunk_z: jnp.ndarray
+    chunk_radius: jnp.ndarray  # -inf for chunks without a valid point
 
 
 def is_road_edge(rg: dt.RoadgraphPoints):
@@ -53,16 +61,40 @@ def count_road_edges(rg: dt.RoadgraphPoints) -> int:
     return int(edges.sum(axis=-1).max()) if edges.size else 0
 
 
+EDGE_CHUNK = 32
+Z_STRETCH = 2.0  # offroad's nearest-point metric multiplies z differences by 2
+
+
 def road_edges(rg: dt.RoadgraphPoints, max_points: int) -> RoadEdges:
+    """Road-edge table with max_points slots (rounded up to whole chunks)."""
+    size = -(-max(max_points, 1) // EDGE_CHUNK) * EDGE_CHUNK
     edge = is_road_edge(rg)
-    order = jnp.argsort(~edge, stable=True)[:max_points]
+    order = jnp.argsort(~edge, stable=True)
+    if size > order.shape[0]:
+        order = jnp.concatenate([order, jnp.zeros(size - order.shape[0], order.dtype)])
+        in_range = jnp.arange(size) < rg.x.shape[-1]
+    else:
+        order = order[:size]
+        in_range = jnp.ones(size, bool)
     prev = jnp.maximum(order - 1, 0)
+    valid = edge[order] & in_range
+    x, y, z = rg.x[order], rg.y[order], rg.z[order]
+
+    chunks = lambda a: a.reshape(-1, EDGE_CHUNK)
+    cv = chunks(valid)
+    count = jnp.maximum(cv.sum(-1), 1)
+    mean = lambda a: jnp.where(cv, chunks(a), 0.0).sum(-1) / count
+    cx, cy, cz = mean(x), mean(y), mean(z)
+    dist = jnp.sqrt((chunks(x) - cx[:, None]) ** 2 + (chunks(y) - cy[:, None]) ** 2
+                    + ((chunks(z) - cz[:, None]) * Z_STRETCH) ** 2)
+    radius = jnp.max(jnp.where(cv, dist, -jnp.inf), axis=-1)
     return RoadEdges(
-        x=rg.x[order], y=rg.y[order], z=rg.z[order],
+        x=x, y=y, z=z,
         dir_x=rg.dir_x[order], dir_y=rg.dir_y[order],
         prev_dir_x=rg.dir_x[prev], prev_dir_y=rg.dir_y[prev],
         same_id_as_prev=rg.ids[order] == rg.ids[prev],
-        valid=edge[order],
+        valid=valid,
+        chunk_x=cx, chunk_y=cy, chunk_z=cz, chunk_radius=radius,
     )
 
 
