@@ -44,3 +44,21 @@ def reference_dir() -> Path:
     """Per-scenario numbers computed by the original Waymax ($PIDT_REFERENCE_DIR overrides)."""
     path = Path(os.environ.get("PIDT_REFERENCE_DIR", SHARED_DIR / "reference"))
     return _existing_dir(path, "Waymax reference outputs (set PIDT_REFERENCE_DIR)")
+
+
+OFFICIAL_SCENARIO = "a3bb37c25ce56418.tfrecord"  # Waymo's own one-scenario test file
+
+
+@pytest.fixture(scope="session")
+def official_file(womd_dir) -> Path:
+    path = womd_dir / OFFICIAL_SCENARIO
+    if not path.exists():
+        pytest.skip(f"{path} not found")
+    return path
+
+
+@pytest.fixture(scope="session")
+def official_scenario(official_file):
+    from pidt import womd
+
+    return next(womd.read_scenarios(official_file))

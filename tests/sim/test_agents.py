@@ -1,0 +1,63 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pidt import sim
+from pidt.sim.scene import straight_road
+from pidt.sim.state import count_road_edges
+
+
+def _reset(objects):
+    sc = straight_road(objects)
+    return sim.reset(sc, count_road_edges(sc.roadgraph_points))
+
+
+def test_reset_timing():
+    st = _reset([(0, 0, 5, 4, 2)])
+    assert int(st.timestep) == 10 and int(st.remaining_steps) == 80
+    assert bool(st.sim_trajectory.valid[0, :11].all()) and not bool(st.sim_trajectory.valid[0, 11:].any())
+    assert float(st.sim_trajectory.x[0, 11]) == -1.0
+
+
+def test_expert_and_playback_rollout_tracks_the_log():
+    st = _reset([(0, 0, 5, 4, 2), (30, 0, 8, 4, 2)])
+    out = jax.jit(lambda s: sim.rollout(s, sim.combine(sim.expert_actor(), sim.log_playback_actor()), 80))(st)
+    traj = out.final_state.sim_trajectory
+    np.testing.assert_allclose(traj.x[:, 10:], st.log_trajectory.x[:, 10:], atol=1e-3)
+    assert int(out.final_state.timestep) == 90 and bool(out.final_state.is_done)
+    assert out.metrics["overlap"].value.shape == (81, 2)
+    assert not bool(out.metrics["kinematic_infeasibility"].valid[0].any())
+    # Determinism: same inputs, same outputs.
+    again = jax.jit(lambda s: sim.rollout(s, sim.combine(sim.expert_actor(), sim.log_playback_actor()), 80))(st)
+    np.testing.assert_array_equal(traj.x, again.final_state.sim_trajectory.x)
+
+
+def test_step_freezes_z_and_keeps_controlled_objects_valid():
+    st = _reset([(0, 0, 5, 4, 2), (30, 0, 8, 4, 2)])
+    log = st.log_trajectory
+    log = log.replace(valid=log.valid.at[:, 50:].set(False), z=log.z.at[:, 11:].set(3.0))
+    st = st.replace(log_trajectory=log)
+    out = sim.rollout(st, sim.constant_velocity_actor(), 80, ())
+    traj = out.final_state.sim_trajectory
+    assert np.all(np.asarray(traj.z[:, 11:]) == 0.0)  # frozen at the reset value
+    # A controlled object with valid actions stays valid after its log ends.
+    assert bool(traj.valid[0, 60])
+    np.testing.assert_allclose(traj.x[0, 60], 5 * 6.0, atol=1e-3)
+    assert not bool(traj.valid[1, 60])  # a replayed object follows its log
+
+
+def test_idm_brakes_for_a_stopped_leader_and_accelerates_when_free():
+    # Object 1 follows object 2, which is stopped 12 m ahead; object 3 has a free road.
+    st = _reset([(-100, 0, 5, 4, 2), (0, 0, 10, 4, 2), (12, 0, 0, 4, 2), (60, 3, 10, 4, 2)])
+    mask = sim.idm_controlled_mask(st)
+    np.testing.assert_array_equal(mask, [False, True, True, True])
+    out = sim.agents.idm_output(st, mask)
+    speed = np.asarray(out.update.speed)
+    assert speed[1] < 10.0 - 0.1  # brakes
+    assert speed[3] > 10.0  # a = 2 (1 - (10/30)^4) > 0
+    np.testing.assert_allclose(speed[3], 10 + 0.1 * 2 * (1 - (10 / 30) ** 4), rtol=1e-5)
+
+
+def test_idm_excludes_objects_overlapping_at_step_zero():
+    st = _reset([(-100, 0, 5, 4, 2), (0, 0, 10, 4, 2), (2, 0.5, 10, 4, 2), (40, 0, 10, 4, 2)])
+    np.testing.assert_array_equal(sim.idm_controlled_mask(st), [False, False, False, True])
