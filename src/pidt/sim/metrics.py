@@ -72,8 +72,10 @@ def nearest_edge(state: SimState, qx, qy, qz):
     k = min(CANDIDATE_CHUNKS, num_chunks)
 
     def full_search(ix):  # argmin over every slot for the queries ix [F]
-        idx = jnp.broadcast_to(jnp.arange(num_slots), (ix.shape[0], num_slots))
-        return jnp.argmin(_squared_distances(e, qx[ix], qy[ix], qz[ix], idx), axis=-1)
+        dx = qx[ix][:, None] - e.x
+        dy = qy[ix][:, None] - e.y
+        dz = (qz[ix][:, None] - e.z) * OFFROAD_Z_STRETCH
+        return jnp.argmin(jnp.where(e.valid, dx * dx + dy * dy + dz * dz, jnp.inf), axis=-1)
 
     if k == num_chunks:
         return full_search(jnp.arange(num_q))
