@@ -48,7 +48,7 @@ class SkipReport:
         return len(self.skipped)
 
 
-def expand_paths(patterns: str | os.PathLike | Sequence[str | os.PathLike]) -> list[str]:
+def expand_paths(patterns: str | os.PathLike | Iterable[str | os.PathLike]) -> list[str]:
     """Files for paths or globs, sorted within each pattern; a pattern matching
     nothing is an error (a typo in params.yaml should not read zero files)."""
     if isinstance(patterns, (str, os.PathLike)):
@@ -226,8 +226,7 @@ def read_scenarios(
     """
     if on_error not in ("raise", "skip"):
         raise ValueError(f"on_error must be 'raise' or 'skip', got {on_error!r}")
-    for path in expand_paths(list(patterns) if not isinstance(patterns, (str, os.PathLike))
-                             else patterns):
+    for path in expand_paths(patterns):
         for index, payload, error in scan_records(path):
             try:
                 if error is not None:
