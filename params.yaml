@@ -31,3 +31,19 @@ reward:                    # paper eqs. (3)-(5)
   offroad: -2.0
   overlap: -10.0
   discount: 1.0            # 0..1; the paper's return-to-go is undiscounted
+
+extract:
+  train_fraction: 0.2      # paper: a 20% subset of the training split (by hash of scenario id)
+  workers: 2               # worker processes over input files
+
+obs:                       # the policy's observation (docs/observation.md)
+  history: 10              # steps of SDC / obstacle history
+  num_objects: 15          # nearest obstacles
+  num_polylines: 30        # 30 x 10 = the paper's 300 closest roadgraph points
+  points_per_polyline: 10
+  roadgraph_candidates: 2000  # per-scenario preselection near the SDC's path
+
+rollout:                   # expert rollouts (stage rollout)
+  dynamics: bicycle        # bicycle | delta
+  others: playback         # playback | idm
+  batch_size: 8            # scenarios per jit(vmap) call

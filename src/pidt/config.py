@@ -155,6 +155,37 @@ class Reward(Section):
 
 
 @dataclass(frozen=True)
+class Extract(Section):
+    # The paper trains on a 20% subset of the WOMD training split; membership
+    # is by a hash of the scenario id, so it is stable under re-sharding.
+    train_fraction: float = param(0.2, gt=0.0, max=1.0)
+    # Worker processes over input files (1 = in-process).
+    workers: int = param(2, min=1)
+
+
+@dataclass(frozen=True)
+class Obs(Section):
+    # The paper's observation (Sec. VI): 10 steps of history, the 15 nearest
+    # obstacles, the 300 closest roadgraph points (= polylines x points).
+    history: int = param(10, min=1, max=11)
+    num_objects: int = param(15, min=1, max=127)
+    num_polylines: int = param(30, min=1)
+    points_per_polyline: int = param(10, min=1)
+    # Roadgraph points kept per scenario (nearest to the SDC's logged path)
+    # before the per-step top-300 search: restricts the per-step work.
+    roadgraph_candidates: int = param(2000, min=1)
+
+
+@dataclass(frozen=True)
+class Rollout(Section):
+    # Expert data: the SDC follows its log through the bicycle inverse
+    # ("delta" = Waymax's DeltaGlobal, exact but not a driving action).
+    dynamics: Literal["bicycle", "delta"] = "bicycle"
+    others: Literal["playback", "idm"] = "playback"
+    batch_size: int = param(8, min=1)  # scenarios per jit(vmap) call
+
+
+@dataclass(frozen=True)
 class Params(Section):
     """The whole of ``params.yaml``."""
 
@@ -162,6 +193,9 @@ class Params(Section):
     data: Data = field(default_factory=Data)
     sim: Sim = field(default_factory=Sim)
     reward: Reward = field(default_factory=Reward)
+    extract: Extract = field(default_factory=Extract)
+    obs: Obs = field(default_factory=Obs)
+    rollout: Rollout = field(default_factory=Rollout)
 
 
 # --------------------------------------------------------------------------

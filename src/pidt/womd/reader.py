@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import glob
 import os
-from typing import Iterable, Iterator, Sequence
+from typing import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 from tensorflow_datasets.proto import tf_example_pb2
@@ -121,17 +121,27 @@ def parse_example(
     source: str = "<bytes>",
     index: int = 0,
     max_num_rg_points: int | None = None,
-) -> ParsedScenario:
+    keep: Callable[[str], bool] | None = None,
+) -> ParsedScenario | None:
     """Parses one serialized tf.Example into a Scenario.
 
     max_num_rg_points: pad (invalid, -1) or trim the roadgraph to this many
     points; None keeps the record's own count.
+    keep: if given, called with the scenario id before the arrays are decoded;
+    False returns None (a subset filter then skips most of the parsing work).
     """
     example = tf_example_pb2.Example()
     try:
         example.ParseFromString(payload)
     except Exception as e:  # protobuf raises its own DecodeError
         raise ScenarioFormatError(source, index, "<record>", f"not a tf.Example ({e})") from e
+    id_feature = example.features.feature.get(F.SCENARIO_ID_KEY)
+    if id_feature is not None and id_feature.bytes_list.value:
+        scenario_id = id_feature.bytes_list.value[0].decode("utf-8", "replace")
+    else:
+        scenario_id = f"{os.path.splitext(os.path.basename(source))[0]}_{index}"
+    if keep is not None and not keep(scenario_id):
+        return None
     fields = _Fields(example, source, index)
     spec = {f.key: f for f in F.feature_spec()}
     n = _roadgraph_point_count(fields)
@@ -201,11 +211,6 @@ def parse_example(
         valid=lights("valid", np.int64) == 1,
     )
 
-    id_feature = example.features.feature.get(F.SCENARIO_ID_KEY)
-    if id_feature is not None and id_feature.bytes_list.value:
-        scenario_id = id_feature.bytes_list.value[0].decode("utf-8", "replace")
-    else:
-        scenario_id = f"{os.path.splitext(os.path.basename(source))[0]}_{index}"
     return ParsedScenario(
         scenario_id=scenario_id, source=source, index=index,
         scenario=dt.Scenario(log_trajectory=log, object_metadata=meta,

@@ -1,0 +1,119 @@
+"""The extract step: WOMD tf.Example files -> scenario shards + manifest.
+
+Each input file becomes (at most) one array_record shard, named by the file's
+position in the sorted input list, holding the kept scenarios in file order.
+Which training scenarios are kept is decided by a hash of the scenario id
+(pidt.scenario_store.in_subset), so the subset does not change when the input
+files are reordered, renamed or re-sharded.  Files are processed in parallel
+worker processes; the output directory appears atomically.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from pidt import records
+from pidt.scenario_store import SCENARIO_KIND, SCENARIO_VERSION, encode_scenario, in_subset, write_shard
+from pidt.womd.reader import ScenarioFormatError, expand_paths, parse_example
+from pidt.womd.tfrecord import RecordError, scan_records
+
+
+@dataclass
+class FileResult:
+    source: str
+    size_bytes: int
+    records: int = 0
+    shard: str | None = None
+    scenario_ids: list[str] = field(default_factory=list)
+    skipped: list[dict] = field(default_factory=list)
+
+
+def extract_file(source: str, shard_path: str, fraction: float, max_num_rg_points: int | None,
+                 on_error: str) -> FileResult:
+    """Parses one TFRecord file and writes its kept scenarios to `shard_path`."""
+    result = FileResult(source, os.path.getsize(source))
+    payloads = []
+    keep = lambda sid: in_subset(sid, fraction)  # noqa: E731
+    for index, payload, error in scan_records(source):
+        result.records += 1
+        try:
+            if error is not None:
+                raise error
+            parsed = parse_example(payload, source, index, max_num_rg_points, keep=keep)
+        except (RecordError, ScenarioFormatError) as exc:
+            if on_error == "raise":
+                raise
+            result.skipped.append({"source": source, "index": index, "reason": str(exc)})
+            continue
+        if parsed is not None:
+            payloads.append(encode_scenario(parsed))
+            result.scenario_ids.append(parsed.scenario_id)
+    if payloads:
+        write_shard(shard_path, payloads)
+        result.shard = os.path.basename(shard_path)
+    return result
+
+
+def _start_method() -> str:
+    # fork starts workers in milliseconds (spawn re-imports jax: ~1.5 s each),
+    # but is only safe while no XLA backend (and its threads) exists yet —
+    # true in the extract stage, which runs no JAX computation.
+    from jax._src import xla_bridge
+
+    if "fork" in multiprocessing.get_all_start_methods() and not xla_bridge.backends_are_initialized():
+        return "fork"
+    return "spawn"
+
+
+def _run_one(job):  # top level: picklable for spawned workers
+    return extract_file(*job)
+
+
+def extract_split(patterns, out_dir: Path, fraction: float, *, workers: int = 1,
+                  max_num_rg_points: int | None = None, on_error: str = "raise",
+                  desc: str = "extract") -> dict:
+    """Extracts the files matching `patterns` into `out_dir`; returns the split's manifest."""
+    sources = expand_paths(patterns)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    width = max(5, len(str(len(sources))))
+    jobs = [(src, str(out_dir / f"shard-{i:0{width}d}.array_record"), fraction, max_num_rg_points, on_error)
+            for i, src in enumerate(sources)]
+    bar = tqdm(total=len(jobs), desc=desc, unit="file", disable=None)
+    results: list[FileResult] = []
+    try:
+        if workers <= 1 or len(jobs) <= 1:
+            for job in jobs:
+                results.append(_run_one(job))
+                bar.update()
+        else:
+            ctx = multiprocessing.get_context(_start_method())
+            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                # map keeps input order, so the manifest is deterministic.
+                for res in pool.map(_run_one, jobs, chunksize=max(1, len(jobs) // (8 * workers))):
+                    results.append(res)
+                    bar.update()
+    finally:
+        bar.close()
+    ids = [sid for r in results for sid in r.scenario_ids]
+    return {
+        "num_files": len(sources),
+        "num_records_read": sum(r.records for r in results),
+        "num_scenarios": len(ids),
+        "num_skipped": sum(len(r.skipped) for r in results),
+        "fraction": fraction,
+        "scenario_ids": ids,
+        "sources": [{"path": r.source, "size_bytes": r.size_bytes, "records": r.records,
+                     "kept": len(r.scenario_ids), "shard": r.shard} for r in results],
+        "skipped": [s for r in results for s in r.skipped],
+    }
+
+
+def record_layout() -> dict:
+    return {"kind": SCENARIO_KIND, "version": SCENARIO_VERSION, "array_record_options": records.ARRAY_RECORD_OPTIONS,
+            "doc": "pidt.records / pidt.scenario_store"}

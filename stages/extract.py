@@ -1,0 +1,35 @@
+"""Extract: WOMD tf.Example files -> data/scenarios/{train,validation}/*.array_record + manifest.json.
+
+Keeps a deterministic `extract.train_fraction` subset of the training files
+(by a hash of the scenario id) and all validation scenarios.
+"""
+
+from pathlib import Path
+
+from pidt import extract
+from pidt.io import atomic_dir, write_json
+from pidt.stage import stage_main
+
+OUT = Path("data/scenarios")
+
+
+def run(params, args):
+    d, e = params.data, params.extract
+    manifest = {"record_layout": extract.record_layout(), "splits": {}}
+    with atomic_dir(OUT) as tmp:
+        for split, patterns, fraction in (("train", d.womd.train, e.train_fraction),
+                                          ("validation", d.womd.validation, 1.0)):
+            try:
+                manifest["splits"][split] = extract.extract_split(
+                    patterns, tmp / split, fraction, workers=e.workers,
+                    max_num_rg_points=d.max_num_rg_points, on_error=d.on_error, desc=f"extract {split}")
+            except FileNotFoundError as exc:
+                raise SystemExit(f"data.womd.{split}: {exc}") from None
+        write_json(tmp / "manifest.json", manifest)
+    for split, m in manifest["splits"].items():
+        print(f"{split}: {m['num_scenarios']} scenarios from {m['num_files']} files "
+              f"({m['num_records_read']} records, {m['num_skipped']} skipped)")
+
+
+if __name__ == "__main__":
+    raise SystemExit(stage_main(__doc__, run))
