@@ -47,3 +47,59 @@ rollout:                   # expert rollouts (stage rollout)
   dynamics: bicycle        # bicycle | delta
   others: playback         # playback | idm
   batch_size: 8            # scenarios per jit(vmap) call
+  future_steps: 10         # logged positions ahead stored per step (PHNN targets)
+
+model:                     # Decision Transformer + PHNN (docs/model.md)
+  size: tiny               # tiny | small | large (presets below)
+  variant: dt              # dt: tokens (g, s, a) | bc: behaviour cloning, tokens (s, a)
+  context: 10              # steps in the transformer's context (paper: 10)
+  max_timestep: 80         # learned timestep embedding for 0..79
+  return_scale: 80.0       # the return-to-go enters the model as g / return_scale
+  tiny:                    # CPU default
+    width: 64
+    blocks: 2
+    heads: 4
+    mlp_ratio: 4
+    dropout: 0.1
+    point_width: 32        # per-point roadgraph MLP width
+  small:                   # paper: 384 / 10 / 16, 22.8 M parameters
+    width: 384
+    blocks: 10
+    heads: 16
+    mlp_ratio: 4
+    dropout: 0.1
+    point_width: 64
+  large:                   # paper: 512 / 15 / 16, 53.4 M parameters
+    width: 512
+    blocks: 15
+    heads: 16
+    mlp_ratio: 4
+    dropout: 0.1
+    point_width: 64
+  phnn:                    # port-Hamiltonian refinement, paper eqs. 6-7
+    enabled: true
+    horizon: 5             # steps integrated ahead and supervised on the log
+    dt: 0.1                # s per integration step
+    integrator: rk4        # rk4 | leapfrog
+    hidden: 64             # energy-correction MLP width
+    correction_scale: 0.1  # bound on |H - p^2/2m| relative to m (10 m/s)^2
+    mass: 1.0              # kg; cancels out of the motion (sets the energy unit)
+
+train:                     # AdamW, linear warmup + cosine decay (paper gives none)
+  steps: 600
+  batch_size: 32           # windows per step, global over all devices
+  lr: 0.0003
+  end_lr_ratio: 0.1        # final lr = end_lr_ratio * lr
+  warmup_steps: 50
+  weight_decay: 0.1        # matrices only
+  b1: 0.9
+  b2: 0.95
+  grad_clip: 1.0           # global gradient norm
+  phnn_weight: 0.1         # PHNN position loss weight (m^2); 0 = DT only
+  checkpoint_every: 200
+  keep_checkpoints: 2
+  log_every: 10
+
+policy:                    # closed-loop DT policy
+  target_return: 80.0      # initial return-to-go, decreased by each reward
+  refine: true             # apply the PHNN-refined action when a PHNN is present

@@ -183,6 +183,125 @@ class Rollout(Section):
     dynamics: Literal["bicycle", "delta"] = "bicycle"
     others: Literal["playback", "idm"] = "playback"
     batch_size: int = param(8, min=1)  # scenarios per jit(vmap) call
+    # Logged SDC positions stored per step for the PHNN's trajectory loss;
+    # the PHNN horizon must not exceed it.
+    future_steps: int = param(10, min=1, max=80)
+
+
+# ---- Model, PHNN, training and policy (pidt.models, pidt.train, pidt.policy)
+
+
+@dataclass(frozen=True)
+class ModelShape(Section):
+    """One size of the Decision Transformer (nanoGPT-style knobs)."""
+
+    width: int = param(64, min=8)  # model width d (every token)
+    blocks: int = param(2, min=1)
+    heads: int = param(4, min=1)
+    mlp_ratio: int = param(4, min=1)  # hidden width of the block MLP = mlp_ratio * d
+    dropout: float = param(0.1, min=0.0, lt=1.0)
+    # Width of the per-point roadgraph MLP: the 300 points dominate the
+    # encoder's cost, so they get a narrower MLP than the model width.
+    point_width: int = param(32, min=1)
+
+    def _validate(self, prefix: str) -> None:
+        if self.width % self.heads:
+            raise ConfigError(f"{_join(prefix, 'heads')}: width {self.width} is not divisible "
+                              f"by heads {self.heads}; allowed: a divisor of width")
+
+
+@dataclass(frozen=True)
+class TinyModel(ModelShape):
+    # CPU default: trains in minutes on 2 cores.
+    width: int = param(64, min=8)
+    blocks: int = param(2, min=1)
+    heads: int = param(4, min=1)
+    point_width: int = param(32, min=1)
+
+
+@dataclass(frozen=True)
+class SmallModel(ModelShape):
+    # Paper, PiDT(small): 384 wide, 10 blocks, 16 heads (22.8 M parameters).
+    width: int = param(384, min=8)
+    blocks: int = param(10, min=1)
+    heads: int = param(16, min=1)
+    point_width: int = param(64, min=1)
+
+
+@dataclass(frozen=True)
+class LargeModel(ModelShape):
+    # Paper, the second "PiDT(small)" (a typo for large): 512, 15, 16 (53.4 M).
+    width: int = param(512, min=8)
+    blocks: int = param(15, min=1)
+    heads: int = param(16, min=1)
+    point_width: int = param(64, min=1)
+
+
+@dataclass(frozen=True)
+class Phnn(Section):
+    # Port-Hamiltonian refinement (paper eqs. 6-7, docs/model.md). The paper
+    # leaves state, integrator and horizon open; these are our choices.
+    enabled: bool = True
+    horizon: int = param(5, min=1)  # F steps integrated ahead (and supervised)
+    dt: float = param(0.1, gt=0.0)  # s per integration step (the log's 10 Hz)
+    integrator: Literal["rk4", "leapfrog"] = "rk4"
+    hidden: int = param(64, min=1)  # width of the learned energy correction MLP
+    # |H - kinetic| <= correction_scale * m * (10 m/s)^2: keeps H near kinetic energy.
+    correction_scale: float = param(0.1, min=0.0)
+    # Vehicle mass (kg). With Q_nc = m*a and H ~ p^2/2m it cancels out of the
+    # motion; it only sets the energy unit.
+    mass: float = param(1.0, gt=0.0)
+
+
+@dataclass(frozen=True)
+class Model(Section):
+    size: Literal["tiny", "small", "large"] = "tiny"
+    # "dt": tokens (g, s, a); "bc": the behaviour-cloning baseline, tokens (s, a).
+    variant: Literal["dt", "bc"] = "dt"
+    context: int = param(10, min=1)  # steps of (g, s, a) the transformer sees (paper: 10)
+    max_timestep: int = param(80, min=1)  # learned timestep embedding for 0..max_timestep-1
+    # Return-to-go enters the model as g / return_scale; 80 = the best
+    # possible return (+1 imitation reward on each of the 80 steps).
+    return_scale: float = param(80.0, gt=0.0)
+    tiny: TinyModel = field(default_factory=TinyModel)
+    small: SmallModel = field(default_factory=SmallModel)
+    large: LargeModel = field(default_factory=LargeModel)
+    phnn: Phnn = field(default_factory=Phnn)
+
+    @property
+    def shape(self) -> ModelShape:
+        """The preset picked by ``size``."""
+        return getattr(self, self.size)
+
+
+@dataclass(frozen=True)
+class Train(Section):
+    # The paper gives no optimiser settings; AdamW with nanoGPT-like betas,
+    # linear warmup then cosine decay to end_lr_ratio * lr.
+    steps: int = param(600, min=1)
+    batch_size: int = param(32, min=1)  # windows per step (global, over all devices)
+    lr: float = param(3e-4, gt=0.0)
+    end_lr_ratio: float = param(0.1, min=0.0, max=1.0)
+    warmup_steps: int = param(50, min=0)
+    weight_decay: float = param(0.1, min=0.0)  # on matrices only, not biases / norms
+    b1: float = param(0.9, min=0.0, lt=1.0)
+    b2: float = param(0.95, min=0.0, lt=1.0)
+    grad_clip: float = param(1.0, gt=0.0)  # global-norm clip
+    # Weight of the PHNN position loss (m^2) next to the action loss; 0 = DT only.
+    phnn_weight: float = param(0.1, min=0.0)
+    checkpoint_every: int = param(200, min=1)
+    keep_checkpoints: int = param(2, min=1)
+    log_every: int = param(10, min=1)
+
+
+@dataclass(frozen=True)
+class Policy(Section):
+    # Return-to-go the closed-loop policy is conditioned on at the first
+    # step (then decreased by each received reward, as in the DT paper):
+    # 80 asks for the imitation reward on every step.
+    target_return: float = 80.0
+    # Apply the PHNN-refined action (when the model has a PHNN).
+    refine: bool = True
 
 
 @dataclass(frozen=True)
@@ -196,6 +315,9 @@ class Params(Section):
     extract: Extract = field(default_factory=Extract)
     obs: Obs = field(default_factory=Obs)
     rollout: Rollout = field(default_factory=Rollout)
+    model: Model = field(default_factory=Model)
+    train: Train = field(default_factory=Train)
+    policy: Policy = field(default_factory=Policy)
 
 
 # --------------------------------------------------------------------------

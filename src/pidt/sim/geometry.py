@@ -84,3 +84,20 @@ def lookahead_overlap(corners, yaw, distances):
     j_own_hi = own_hi[None, None, :, :]
     in_other = _intervals_overlap(i_in_j_lo, i_in_j_hi, j_own_lo, j_own_hi).all(-1)
     return in_moved & in_other
+
+
+def one_vs_all_overlap(corners, yaw, i):
+    """[O, 4, 2], [O], row i -> [O] bool: box i overlaps box j (entry i True).
+
+    The same separating-axis test as `pairwise_overlap`, for one row only
+    (O box pairs instead of O^2).
+    """
+    mine = corners[i]
+    # Every box in i's frame, and box i in every box's frame.
+    in_i = _project(corners, yaw[i])  # [O, 4, 2]
+    i_in = _project(mine[None], yaw[:, None])  # [O, 4, 2]
+    own = _project(corners, yaw[:, None])  # [O, 4, 2]: each box in its own frame
+    mine_own = in_i[i]
+    a = _intervals_overlap(mine_own.min(-2)[None], mine_own.max(-2)[None], in_i.min(-2), in_i.max(-2)).all(-1)
+    b = _intervals_overlap(own.min(-2), own.max(-2), i_in.min(-2), i_in.max(-2)).all(-1)
+    return a & b

@@ -228,6 +228,36 @@ def sdc_progress(state: SimState) -> MetricResult:
     return MetricResult(value, is_sdc & ok & now.valid[i])
 
 
+def object_metrics(state: SimState, i, names=("overlap", "offroad", "log_divergence",
+                                               "kinematic_infeasibility")) -> dict:
+    """The metrics of object row `i` only: scalar MetricResults equal to
+    `all_metrics(state)[name]` at row i, at a fraction of the cost (one box
+    against all for overlap, 4 offroad queries) — what SDC-only consumers
+    (rewards, evaluation) need."""
+    t = state.timestep
+    out = {}
+    x, y, yaw, length, width, valid = _boxes_at(state, t)
+    if "overlap" in names:
+        corners = geometry.box_corners(x, y, yaw, length, width)
+        hit = geometry.one_vs_all_overlap(corners, yaw, i) & valid
+        hit = hit & (jnp.arange(x.shape[-1]) != i)
+        out["overlap"] = MetricResult(hit.any().astype(jnp.float32), valid[i])
+    if "offroad" in names:
+        corners = geometry.box_corners(x[i], y[i], yaw[i], length[i], width[i])  # [4, 2]
+        z = jnp.broadcast_to(state.sim_trajectory.z[i, t], (4,))
+        dist = signed_distance_to_edges(state, corners[:, 0], corners[:, 1], z)
+        out["offroad"] = MetricResult((dist > 0.0).any().astype(jnp.float32), jnp.asarray(True))
+    for name in ("log_divergence", "kinematic_infeasibility", "sdc_progress"):
+        if name in names:
+            r = {"log_divergence": log_divergence, "kinematic_infeasibility": kinematic_infeasibility,
+                 "sdc_progress": sdc_progress}[name](state)
+            out[name] = MetricResult(r.value[i], r.valid[i])
+    unknown = set(names) - set(out)
+    if unknown:
+        raise ValueError(f"unknown metrics {sorted(unknown)}")
+    return {name: out[name] for name in names}
+
+
 def all_metrics(state: SimState, names=("overlap", "offroad", "log_divergence",
                                         "kinematic_infeasibility")) -> dict:
     table = {

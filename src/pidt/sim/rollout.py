@@ -57,3 +57,23 @@ def rollout(state: SimState, actor: Actor, num_steps: int,
     mets = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, mets)
     return RolloutOutput(final, jnp.concatenate([state.timestep[None], ts]), mets, action,
                          action_valid, controlled)
+
+
+def object_metrics_over_time(final_state: SimState, i, timesteps, metric_names=DEFAULT_METRICS,
+                             init_steps: int = 11) -> dict:
+    """Object row i's metrics at each of `timesteps` [S], rebuilt from a
+    finished rollout (a metric at t reads only steps <= t of the simulated
+    trajectory).  Equals rollout(...).metrics[name][:, i] with far less work
+    when only one object (the SDC) is scored."""
+
+    def at(t):
+        state = final_state.replace(timestep=t)
+        out = M.object_metrics(state, i, metric_names)
+        if "kinematic_infeasibility" in out:
+            kim = out["kinematic_infeasibility"]
+            simulated = t >= init_steps
+            out["kinematic_infeasibility"] = M.MetricResult(jnp.where(simulated, kim.value, 0.0),
+                                                            kim.valid & simulated)
+        return out
+
+    return jax.vmap(at)(timesteps)

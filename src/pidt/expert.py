@@ -1,0 +1,127 @@
+"""Expert rollouts (the first half of the paper's Algorithm 1).
+
+The SDC follows its log through the inverse of the dynamics model, in closed
+loop (each step inverts from the *simulated* state, so drift is not
+corrected), the other objects replay their log or follow IDM.  One jit(vmap)
+call turns a batch of scenarios into training episodes:
+
+  obs        Observation [B, S, ...]  at each control step t = t0 .. t0+S-1
+  action     [B, S, 2]  the bicycle action (accel, curvature) taken at t
+  reward     [B, S]     r_t, scored on the state the action reached (t+1)
+  rtg        [B, S]     g_t = sum of r_k for k >= t (hindsight relabeling)
+  future_xy  [B, S, F, 2] logged SDC positions at t+1..t+F in the frame at t
+
+plus the SDC's simulated path and its per-state metrics for checking.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pidt import obs as O
+from pidt import rewards as R
+from pidt.obs_types import ObsConfig
+from pidt.sim import agents
+from pidt.sim.dynamics import BicycleModel, DeltaGlobal, kinematics_at
+from pidt.sim.rollout import object_metrics_over_time, rollout
+from pidt.sim.state import EDGE_CHUNK, count_road_edges, reset
+
+EPISODE_KIND = "expert_episode"
+EPISODE_VERSION = 1
+EPISODE_METRICS = ("overlap", "offroad", "log_divergence", "kinematic_infeasibility")
+
+
+def others_actor(name: str):
+    if name == "playback":
+        return agents.log_playback_actor()
+    if name == "idm":
+        return agents.idm_actor()
+    raise ValueError(f"rollout.others: unknown agent {name!r}; allowed: playback, idm")
+
+
+def make_dynamics(name: str, dyn_params):
+    if name == "bicycle":
+        return BicycleModel(dt=dyn_params.dt, max_accel=dyn_params.max_accel, max_steering=dyn_params.max_steering)
+    if name == "delta":
+        return DeltaGlobal(dt=dyn_params.dt)
+    raise ValueError(f"rollout.dynamics: unknown model {name!r}; allowed: bicycle, delta")
+
+
+def edge_table_size(roadgraph) -> int:
+    """Static road-edge table size for a batch: rounded up so that few shapes
+    (and so few compilations) occur over a dataset."""
+    n = max(1, count_road_edges(roadgraph))
+    block = EDGE_CHUNK * 32
+    return -(-n // block) * block
+
+
+def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_candidates: int,
+               init_steps: int, num_steps: int, future_steps: int, max_edge_points: int):
+    """A function Scenario -> episode dict for ONE scenario (vmap it)."""
+    label_model = BicycleModel(max_accel=np.inf, max_steering=np.inf)
+
+    def run(scenario):
+        state = reset(scenario, max_edge_points, init_steps)
+        actor = agents.combine(agents.expert_actor(dynamics), others_actor(others))
+        # Only the SDC is scored, so metrics are rebuilt for its row alone
+        # after the scan instead of for all 128 objects at every step.
+        out = rollout(state, actor, num_steps, (), init_steps)
+        final, sdc = out.final_state, state.sdc_index
+        t_ctrl = out.timesteps[:-1]
+        metrics = object_metrics_over_time(final, sdc, out.timesteps, EPISODE_METRICS, init_steps)
+        rewards = R.reward_from_metrics(jax.tree_util.tree_map(lambda a: a[1:, None], metrics), reward_cfg, 0)
+        if isinstance(dynamics, BicycleModel):
+            action, action_valid = out.action[:, sdc, :2], out.action_valid[:, sdc]
+        else:  # label the realized transitions with the (unclipped) bicycle inverse
+            now = jax.vmap(lambda t: kinematics_at(final.sim_trajectory, t))(t_ctrl)
+            nxt = jax.vmap(lambda t: kinematics_at(final.sim_trajectory, t + 1))(t_ctrl)
+            action, action_valid = label_model.inverse(now, nxt)
+            action, action_valid = action[:, sdc], action_valid[:, sdc]
+        ctx = O.prepare(state, obs_cfg, num_candidates)
+        future_xy, future_mask = O.future_positions(final, t_ctrl, future_steps)
+        sim = final.sim_trajectory
+        ts = out.timesteps
+        return {
+            "obs": O.observe_rollout(final, ctx, t_ctrl, obs_cfg),
+            "action": action.astype(jnp.float32),
+            "action_valid": action_valid,
+            "reward": rewards,
+            "rtg": R.returns_to_go(rewards, None, reward_cfg.discount),
+            "timestep": (t_ctrl - t_ctrl[0]).astype(jnp.int32),
+            "future_xy": future_xy.astype(jnp.float32),
+            "future_mask": future_mask,
+            "sdc_xy": jnp.stack([sim.x[sdc, ts], sim.y[sdc, ts]], -1),
+            "sdc_yaw": sim.yaw[sdc, ts],
+            "sdc_valid": sim.valid[sdc, ts],
+            **{f"metric.{k}": v.value for k, v in metrics.items()},
+            **{f"metric.{k}.valid": v.valid for k, v in metrics.items()},
+        }
+
+    return run
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled(key):
+    return jax.jit(jax.vmap(episode_fn(**dict(key))))
+
+
+def expert_episodes(batch_scenario, params) -> dict:
+    """Runs expert episodes for a batched Scenario [B]; returns numpy arrays [B, ...]."""
+    ro, sim = params.rollout, params.sim
+    key = (
+        ("dynamics", make_dynamics(ro.dynamics, sim.dynamics)),
+        ("others", ro.others),
+        ("reward_cfg", params.reward),
+        ("obs_cfg", O.obs_config(params.obs)),
+        ("num_candidates", params.obs.roadgraph_candidates),
+        ("init_steps", sim.init_steps),
+        ("num_steps", sim.rollout_steps),
+        ("future_steps", ro.future_steps),
+        ("max_edge_points", edge_table_size(batch_scenario.roadgraph_points)),
+    )
+    out = _compiled(key)(batch_scenario)
+    return jax.tree_util.tree_map(np.asarray, out)
