@@ -1,0 +1,117 @@
+"""Scene encoder: one Observation step -> one state token of the model width.
+
+Branches (paper Sec. IV-A), each ending in a d-wide feature:
+  roadgraph  MTR-style polyline encoder: per-point MLP, masked max-pool per
+             polyline, the pooled feature concatenated back to every point,
+             a second point MLP, masked max-pool, a polyline MLP; then a masked
+             max-pool over polylines.
+  sdc        MLP over the flattened, masked 10-step history.
+  obstacles  MLP per obstacle over its flattened masked history, masked
+             max-pool over obstacles.
+  lights     MLP per light, masked max-pool over lights.
+  goal       MLP over the relative goal.
+The five features are concatenated and fused by an MLP and a LayerNorm.
+
+Inputs are normalised here, so that callers pass raw SI observations
+(pidt.obs_types): positions / POSITION_SCALE (50 m), yaw as (cos, sin),
+speed / SPEED_SCALE (10 m/s), box length and width / SIZE_SCALE (5 m); each
+history step carries its mask as an extra 0/1 feature so that "absent" and
+"at the origin" differ.  Masked entries are zeroed before any layer, so
+padding content never leaks into the token.  The encoder works on any
+leading batch shape.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from flax import nnx
+
+from pidt.obs_types import LIGHT_FEATURES, ROADGRAPH_FEATURES, ObsConfig, Observation
+
+POSITION_SCALE = 50.0  # m
+SPEED_SCALE = 10.0  # m/s
+SIZE_SCALE = 5.0  # m
+OBJECT_INPUT = 8  # x, y, cos yaw, sin yaw, speed, length, width, mask
+
+
+class MLP(nnx.Module):
+    """Linear -> ReLU -> Linear."""
+
+    def __init__(self, d_in: int, d_hidden: int, d_out: int, *, rngs: nnx.Rngs):
+        self.fc1 = nnx.Linear(d_in, d_hidden, rngs=rngs)
+        self.fc2 = nnx.Linear(d_hidden, d_out, rngs=rngs)
+
+    def __call__(self, x):
+        return self.fc2(nnx.relu(self.fc1(x)))
+
+
+def masked_max(x, mask, axis: int = -2):
+    """Max over `axis` of x [..., N, D] where mask [..., N]; 0 where nothing is valid."""
+    m = jnp.expand_dims(mask, -1)
+    pooled = jnp.max(jnp.where(m, x, -jnp.inf), axis=axis)
+    return jnp.where(jnp.any(m, axis=axis), pooled, 0.0)
+
+
+def object_features(x, mask):
+    """[..., 6] raw (x, y, yaw, speed, length, width) + mask -> [..., 8] normalised."""
+    feats = jnp.stack([
+        x[..., 0] / POSITION_SCALE, x[..., 1] / POSITION_SCALE,
+        jnp.cos(x[..., 2]), jnp.sin(x[..., 2]),
+        x[..., 3] / SPEED_SCALE, x[..., 4] / SIZE_SCALE, x[..., 5] / SIZE_SCALE,
+        jnp.ones_like(x[..., 0]),
+    ], axis=-1)
+    return jnp.where(mask[..., None], feats, 0.0)
+
+
+def _scale_xy(x, mask):
+    """Divides the leading (x, y) features by POSITION_SCALE and zeroes masked rows."""
+    x = jnp.concatenate([x[..., :2] / POSITION_SCALE, x[..., 2:]], axis=-1)
+    return jnp.where(mask[..., None], x, 0.0)
+
+
+class PolylineEncoder(nnx.Module):
+    """[..., P, K, F] points -> [..., P, d] polyline features (MTR's PointNet)."""
+
+    def __init__(self, d_point: int, d_out: int, *, rngs: nnx.Rngs):
+        self.pre = MLP(ROADGRAPH_FEATURES, d_point, d_point, rngs=rngs)
+        self.mix = MLP(2 * d_point, d_point, d_point, rngs=rngs)
+        self.out = MLP(d_point, d_out, d_out, rngs=rngs)
+
+    def __call__(self, points, mask):
+        h = self.pre(_scale_xy(points, mask))
+        pooled = masked_max(h, mask)  # [..., P, dp]
+        h = jnp.concatenate([h, jnp.broadcast_to(pooled[..., None, :], h.shape)], axis=-1)
+        h = masked_max(self.mix(h), mask)
+        return self.out(h)
+
+
+class SceneEncoder(nnx.Module):
+    def __init__(self, width: int, point_width: int, obs_cfg: ObsConfig = ObsConfig(), *,
+                 rngs: nnx.Rngs):
+        h = obs_cfg.history
+        self.roadgraph = PolylineEncoder(point_width, width, rngs=rngs)
+        self.sdc = MLP(h * OBJECT_INPUT, width, width, rngs=rngs)
+        self.objects = MLP(h * OBJECT_INPUT, width, width, rngs=rngs)
+        self.lights = MLP(LIGHT_FEATURES + 1, width, width, rngs=rngs)
+        self.goal = MLP(2, width, width, rngs=rngs)
+        self.fuse = MLP(5 * width, width, width, rngs=rngs)
+        self.norm = nnx.LayerNorm(width, rngs=rngs)
+
+    def __call__(self, obs: Observation):
+        lead = obs.goal.shape[:-1]
+        rg = self.roadgraph(obs.roadgraph, obs.roadgraph_mask)  # [..., P, d]
+        rg = masked_max(rg, jnp.any(obs.roadgraph_mask, axis=-1))
+
+        sdc = object_features(obs.sdc, obs.sdc_mask).reshape(lead + (-1,))
+        sdc = self.sdc(sdc)
+
+        objs = object_features(obs.objects, obs.objects_mask)
+        objs = self.objects(objs.reshape(objs.shape[:-2] + (-1,)))  # [..., N, d]
+        objs = masked_max(objs, jnp.any(obs.objects_mask, axis=-1))
+
+        lights = jnp.concatenate([obs.lights, jnp.ones_like(obs.lights[..., :1])], axis=-1)
+        lights = masked_max(self.lights(_scale_xy(lights, obs.lights_mask)), obs.lights_mask)
+
+        goal = self.goal(obs.goal / POSITION_SCALE)
+        fused = jnp.concatenate([rg, sdc, objs, lights, goal], axis=-1)
+        return self.norm(self.fuse(fused))
