@@ -30,8 +30,6 @@ from pidt.sim.dynamics import BicycleModel, DeltaGlobal, kinematics_at
 from pidt.sim.rollout import object_metrics_over_time, rollout
 from pidt.sim.state import EDGE_CHUNK, count_road_edges, reset
 
-EPISODE_KIND = "expert_episode"
-EPISODE_VERSION = 1
 EPISODE_METRICS = ("overlap", "offroad", "log_divergence", "kinematic_infeasibility")
 
 
@@ -125,3 +123,65 @@ def expert_episodes(batch_scenario, params) -> dict:
     )
     out = _compiled(key)(batch_scenario)
     return jax.tree_util.tree_map(np.asarray, out)
+
+
+def run_expert_dataset(scenario_dir, out_dir, params, per_shard: int = 64) -> dict:
+    """Expert episodes for every scenario in `scenario_dir` -> shards in `out_dir`.
+
+    Streams the scenarios in batches of rollout.batch_size (the last batch is
+    padded by repeating its last scenario; the copies are dropped).
+    Returns the manifest.
+    """
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from pidt import episodes
+    from pidt.scenario_store import read_scenario_dir, shard_paths
+    from pidt.womd.reader import stack_scenarios
+
+    shard_paths(scenario_dir)  # a clear error if extract has not run
+    writer = episodes.ShardWriter(Path(out_dir), per_shard)
+    ids, g0, ret_stats = [], [], {"reward_sum": 0.0, "steps": 0, "offroad": 0.0, "overlap": 0.0}
+    size = params.rollout.batch_size
+    bar = tqdm(desc="expert rollouts", unit="scenario", disable=None)
+
+    def flush(batch):
+        n = len(batch)
+        padded = batch + [batch[-1]] * (size - n)
+        out = expert_episodes(stack_scenarios([p.scenario for p in padded]), params)
+        for parsed, ep in zip(batch, episodes.split_batch(out, n)):
+            writer.write(episodes.encode_episode(ep, parsed.scenario_id, "expert"))
+            ids.append(parsed.scenario_id)
+            g0.append(float(ep["rtg"][0]))
+            ret_stats["reward_sum"] += float(ep["reward"].sum())
+            ret_stats["steps"] += int(ep["reward"].shape[0])
+            ret_stats["offroad"] += float(ep["metric.offroad"][1:].sum())
+            ret_stats["overlap"] += float(ep["metric.overlap"][1:].sum())
+        bar.update(n)
+
+    batch = []
+    try:
+        for parsed in read_scenario_dir(scenario_dir):
+            batch.append(parsed)
+            if len(batch) == size:
+                flush(batch)
+                batch = []
+        if batch:
+            flush(batch)
+    finally:
+        writer.close()
+        bar.close()
+    steps = max(ret_stats["steps"], 1)
+    return {
+        "num_episodes": len(ids),
+        "scenario_ids": ids,
+        "shards": [p.name for p in writer.paths],
+        "return_to_go_0": {"mean": float(np.mean(g0)) if g0 else 0.0, "min": min(g0, default=0.0),
+                           "max": max(g0, default=0.0), "per_episode": g0},
+        "sdc_offroad_step_rate": ret_stats["offroad"] / steps,
+        "sdc_overlap_step_rate": ret_stats["overlap"] / steps,
+        "mean_reward_per_step": ret_stats["reward_sum"] / steps,
+        "rollout": params.rollout.as_dict(),
+        "record_layout": {"kind": episodes.EPISODE_KIND, "version": episodes.EPISODE_VERSION},
+    }

@@ -28,7 +28,7 @@ from pidt.datatypes import RG_MAX_KNOWN_TYPE, NUM_TRAFFIC_LIGHT_STATES
 from pidt.obs_types import NUM_RG_TYPES, ObsConfig, Observation
 from pidt.sim.state import SimState
 
-PATH_STRIDE = 5  # logged SDC positions used for the candidate preselection (every 0.5 s)
+PATH_STRIDE = 1  # every logged SDC position counts for the candidate preselection
 
 
 @struct.dataclass

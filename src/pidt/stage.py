@@ -60,5 +60,8 @@ def stage_main(
     except (ConfigError, OSError) as exc:
         parser.exit(2, f"{parser.prog}: error: {args.params}: {exc}\n")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    # JAX logs its platform probing (e.g. "Unable to initialize backend 'tpu'") at INFO.
+    for noisy in ("jax._src.xla_bridge", "absl"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
     run(params, args)
     return 0

@@ -1,0 +1,99 @@
+"""Expert episodes on real scenarios against the original Waymax's numbers."""
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pidt import episodes, expert, extract
+from pidt.config import Params
+from pidt.sim import agents, geometry
+from pidt.sim.rollout import object_metrics_over_time, rollout
+from pidt.sim.state import reset
+from pidt.womd import read_scenarios, stack_scenarios
+
+NUM = 8  # one rollout batch of real scenarios
+
+
+@pytest.fixture(scope="module")
+def expert_run(tmp_path_factory, womd_dir):
+    """Runs the rollout stage's library path: extract 8 files, roll them out, read the shards."""
+    tmp = tmp_path_factory.mktemp("expert")
+    files = [str(f) for f in sorted(womd_dir.glob("*.tfrecord"))[:NUM]]
+    extract.extract_split(files, tmp / "scenarios", 1.0, max_num_rg_points=20000)
+    manifest = expert.run_expert_dataset(tmp / "scenarios", tmp / "expert", Params())
+    eps = list(episodes.iter_episodes(sorted((tmp / "expert").glob("*.array_record"))))
+    return manifest, eps
+
+
+def _ref(reference_dir, sid):
+    path = Path(reference_dir) / f"{sid}.json"
+    return json.loads(path.read_text())["rollout_expert_sdc_log_others"]
+
+
+def _arr(values):
+    return np.array([np.nan if v is None else v for v in values], float)
+
+
+def test_sdc_trajectory_matches_waymax(expert_run, reference_dir):
+    manifest, eps = expert_run
+    assert manifest["num_episodes"] == NUM == len(eps)
+    for arrays, meta in eps:
+        ref = _ref(reference_dir, meta["scenario_id"])
+        d = np.hypot(arrays["sdc_xy"][:, 0] - _arr(ref["sdc_x"]), arrays["sdc_xy"][:, 1] - _arr(ref["sdc_y"]))
+        assert np.nanmax(d) < 0.05, meta["scenario_id"]
+
+
+def test_rewards_agree_with_waymax_metrics(expert_run, reference_dir):
+    _, eps = expert_run
+    p = Params().reward
+    for arrays, meta in eps:
+        ref = _ref(reference_dir, meta["scenario_id"])
+        # The reward of step t is scored on the state the action reached: t+1.
+        div, div_ok = _arr(ref["log_divergence"])[1:], np.array(ref["log_divergence_valid"])[1:]
+        off, ovl = _arr(ref["offroad"])[1:], _arr(ref["overlap"])[1:]
+        want = (p.imitation * (div_ok & (np.nan_to_num(div, nan=1e9) < p.imitation_threshold_m))
+                + p.offroad * (off > 0) + p.overlap * (ovl > 0))
+        np.testing.assert_array_equal(arrays["reward"], want.astype(np.float32), err_msg=meta["scenario_id"])
+        assert arrays["rtg"][0] == pytest.approx(arrays["reward"].sum())
+        np.testing.assert_allclose(arrays["rtg"], np.cumsum(arrays["reward"][::-1])[::-1], atol=1e-4)
+
+
+def test_episode_layout(expert_run):
+    _, eps = expert_run
+    arrays, meta = eps[0]
+    assert meta["origin"] == "expert"
+    assert arrays["obs.roadgraph"].shape == (80, 30, 10, 24) and arrays["obs.objects"].shape == (80, 15, 10, 6)
+    np.testing.assert_array_equal(arrays["timestep"], np.arange(80))
+    assert arrays["action_valid"].all() and np.abs(arrays["action"]).max(0).tolist() <= [6.0, 0.3 + 1e-6]
+    # The PHNN target at t, one step ahead, is close to where the SDC went (it tracks its log).
+    step = np.hypot(*arrays["future_xy"][:, 0].T)
+    assert np.all(step[arrays["future_mask"][:, 0]] < 4.0)
+
+
+def test_sdc_row_metrics_equal_all_object_metrics(official_scenario):
+    """The SDC-only metric path gives the same numbers as scoring every object."""
+    state = reset(official_scenario.scenario, 8192)
+    actor = agents.combine(agents.expert_actor(), agents.idm_actor())
+    out = jax.jit(lambda s: rollout(s, actor, 20))(state)
+    sdc = int(state.sdc_index)
+    one = jax.jit(lambda f, t: object_metrics_over_time(f, sdc, t))(out.final_state, out.timesteps)
+    for name, full in out.metrics.items():
+        np.testing.assert_array_equal(one[name].valid, full.valid[:, sdc], err_msg=name)
+        np.testing.assert_allclose(one[name].value, full.value[:, sdc], atol=1e-5, err_msg=name)
+
+
+def test_one_vs_all_overlap_is_a_row_of_pairwise():
+    rng = np.random.default_rng(0)
+    n = 40
+    x, y = rng.uniform(-10, 10, (2, n))
+    yaw, length, width = rng.uniform(-3, 3, n), rng.uniform(1, 6, n), rng.uniform(1, 3, n)
+    corners = geometry.box_corners(*(jnp.asarray(a, jnp.float32) for a in (x, y, yaw, length, width)))
+    full = np.asarray(geometry.pairwise_overlap(corners, jnp.asarray(yaw, jnp.float32)))
+    assert 0 < full.sum() - n < n * n - n  # some pairs overlap, some do not
+    for i in range(n):
+        np.testing.assert_array_equal(np.asarray(geometry.one_vs_all_overlap(corners, jnp.asarray(yaw, jnp.float32), i)),
+                                      full[i])

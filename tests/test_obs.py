@@ -1,0 +1,67 @@
+"""The observation: frame, nearest obstacles, roadgraph selection, goal."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pidt import obs as O
+from pidt.obs_types import ObsConfig
+from pidt.sim.scene import straight_road
+from pidt.sim.state import reset
+
+CFG = ObsConfig(num_objects=3, num_polylines=4, points_per_polyline=5)
+
+
+@pytest.fixture(scope="module")
+def observe():
+    return jax.jit(lambda s: O.observe(s, O.prepare(s, CFG, 400), CFG))
+
+
+def _state(objects):
+    return reset(straight_road(objects), 2048)
+
+
+def test_object_ahead_is_at_plus_x(observe):
+    # SDC at x=0 driving +x at 10 m/s; a car 20 m ahead in the same lane, one
+    # 8 m behind and 3 m to the left.
+    o = observe(_state([(0, 0, 10, 4.5, 2), (20, 0, 10, 4, 2), (-8, 3, 10, 4, 2)]))
+    assert bool(o.sdc_mask.all())
+    np.testing.assert_allclose(o.sdc[-1, :2], 0.0, atol=1e-5)  # SDC at the origin at t
+    np.testing.assert_allclose(o.sdc[0, 0], -9 * 1.0, atol=1e-4)  # 9 steps ago: 9 m behind
+    # Nearest first: the car behind-left (8.5 m) before the car ahead (20 m).
+    np.testing.assert_allclose(o.objects[0, -1, :2], [-8, 3], atol=1e-4)
+    np.testing.assert_allclose(o.objects[1, -1, :2], [20, 0], atol=1e-4)
+    np.testing.assert_allclose(o.objects[1, -1, 3:], [10, 4, 2], atol=1e-4)  # speed, length, width
+    assert bool(o.objects_mask[:2].all()) and not bool(o.objects_mask[2].any())  # third slot empty
+    assert float(o.goal[0]) == pytest.approx(80.0, abs=1e-3)  # logged end 8 s later at 10 m/s
+
+
+def test_frame_rotates_with_the_sdc(observe):
+    s = _state([(0, 0, 10, 4.5, 2), (20, 0, 10, 4, 2)])
+    traj = s.sim_trajectory
+    # Turn the whole scene (SDC heading +90 degrees): the car ahead stays at +x.
+    rot = lambda x, y: (-y, x)
+    x, y = rot(traj.x, traj.y)
+    turned = s.replace(sim_trajectory=traj.replace(x=x, y=y, yaw=traj.yaw + jnp.pi / 2))
+    o = observe(turned)
+    np.testing.assert_allclose(o.objects[0, -1, :3], [20, 0, 0], atol=1e-4)
+
+
+def test_roadgraph_points_are_the_nearest_edges(observe):
+    o = observe(_state([(0, 0, 10, 4.5, 2)]))
+    pts = np.asarray(o.roadgraph[..., :2]).reshape(-1, 2)[np.asarray(o.roadgraph_mask).reshape(-1)]
+    assert len(pts) == 20
+    np.testing.assert_allclose(np.abs(pts[:, 1]), 5.0, atol=1e-4)  # both road edges, |y| = 5
+    assert np.abs(pts[:, 0]).max() <= 2.6  # the 20 nearest: within 2.5 m along x
+    types = np.asarray(o.roadgraph[..., 4:]).reshape(-1, 20)[np.asarray(o.roadgraph_mask).reshape(-1)]
+    assert (types.argmax(-1) == 15).all() and np.allclose(types.sum(-1), 1)
+
+
+def test_observe_rollout_matches_stepwise(observe):
+    s = _state([(0, 0, 10, 4.5, 2), (20, 0, 8, 4, 2)])
+    final = s.replace(sim_trajectory=s.log_trajectory)
+    ctx = O.prepare(s, CFG, 400)
+    many = O.observe_rollout(final, ctx, jnp.array([10, 30]), CFG)
+    one = observe(final.replace(timestep=jnp.int32(30)))
+    np.testing.assert_allclose(many.objects[1], one.objects, atol=1e-5)
