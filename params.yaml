@@ -32,6 +32,12 @@ reward:                    # paper eqs. (3)-(5)
   overlap: -10.0
   discount: 1.0            # 0..1; the paper's return-to-go is undiscounted
 
+synth:                     # synthetic WOMD-format scenarios (stage synthesize)
+  num_train: 64            # scenarios in data/synth/train
+  num_validation: 16       # scenarios in data/synth/validation (disjoint generator seeds)
+  scenarios_per_file: 8    # records per .tfrecord shard
+  seed: 0                  # same seed -> byte-identical files
+
 extract:
   train_fraction: 0.2      # paper: a 20% subset of the training split (by hash of scenario id)
   workers: 2               # worker processes over input files

@@ -155,6 +155,18 @@ class Reward(Section):
 
 
 @dataclass(frozen=True)
+class Synth(Section):
+    # Procedurally generated WOMD-format scenarios (stage synthesize, written to
+    # data/synth/{train,validation}); small by default so the whole pipeline
+    # runs in minutes on 2 cores. Scenario i of train uses generator index i,
+    # of validation index 1_000_000_000 + i, so the splits never share a scenario.
+    num_train: int = param(64, min=1, max=1_000_000_000)
+    num_validation: int = param(16, min=1, max=1_000_000_000)
+    scenarios_per_file: int = param(8, min=1)
+    seed: int = param(0, min=0)
+
+
+@dataclass(frozen=True)
 class Extract(Section):
     # The paper trains on a 20% subset of the WOMD training split; membership
     # is by a hash of the scenario id, so it is stable under re-sharding.
@@ -312,6 +324,7 @@ class Params(Section):
     data: Data = field(default_factory=Data)
     sim: Sim = field(default_factory=Sim)
     reward: Reward = field(default_factory=Reward)
+    synth: Synth = field(default_factory=Synth)
     extract: Extract = field(default_factory=Extract)
     obs: Obs = field(default_factory=Obs)
     rollout: Rollout = field(default_factory=Rollout)
