@@ -30,7 +30,9 @@ def reward_from_metrics(metrics: dict, cfg, sdc) -> jnp.ndarray:
 
 def state_reward(state: SimState, cfg) -> jnp.ndarray:
     """The SDC's reward at `state` (for closed-loop return-to-go updates)."""
-    return reward_from_metrics(M.all_metrics(state, REWARD_METRICS), cfg, state.sdc_index)
+    # The SDC's row only (one box against all, 4 offroad queries), not all objects.
+    one = M.object_metrics(state, state.sdc_index, REWARD_METRICS)
+    return reward_from_metrics({k: M.MetricResult(v.value[None], v.valid[None]) for k, v in one.items()}, cfg, 0)
 
 
 def returns_to_go(rewards, mask=None, discount: float = 1.0):

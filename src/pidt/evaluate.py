@@ -1,0 +1,132 @@
+"""Closed-loop evaluation: every policy on every scenario, 80 steps, no early
+termination, other agents IDM or log playback (paper Tables II-III).
+
+Per scenario (SDC only, steps t0+1 .. t0+80, i.e. the simulated states):
+  offroad        1 if the SDC is off-road at any step (Waymax offroad metric)
+  collision      1 if its box overlaps a valid object at any step
+  kinematic_infeasibility  1 if any transition exceeds the bicycle bounds
+  failure        collision or offroad
+  ade            mean distance to its logged position over steps where both are valid
+  route_progress SDC progress along its logged path at the last step (docs/sim.md)
+plus the matching step rates.  Rates in the reports are the share of
+scenarios (in %), as Waymax's benchmark reports episodes with an event.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pidt.expert import edge_table_size, others_actor
+from pidt.sim import agents
+from pidt.sim.rollout import object_metrics_over_time, rollout
+from pidt.sim.state import reset
+
+EVAL_METRICS = ("overlap", "offroad", "log_divergence", "kinematic_infeasibility", "sdc_progress")
+SCENARIO_KEYS = ("offroad", "collision", "kinematic_infeasibility", "failure", "ade", "route_progress",
+                 "offroad_step_rate", "collision_step_rate", "final_displacement")
+
+# actor_builder(policy_params) -> Actor controlling the SDC; built inside jit
+# so that learned weights are arguments, not constants.
+ActorBuilder = Callable[[Any], agents.Actor]
+
+
+def scenario_summary(m: dict, sdc_valid) -> dict:
+    """Per-scenario numbers from SDC metrics [S+1] (index 0 = the start state)."""
+    sim = lambda name: (m[name].value[1:], m[name].valid[1:])
+    ov, ov_ok = sim("overlap")
+    off, _ = sim("offroad")
+    off_ok = sdc_valid[1:]  # offroad's own flag is always true (Waymax quirk)
+    kim, kim_ok = sim("kinematic_infeasibility")
+    div, div_ok = sim("log_divergence")
+    prog, prog_ok = m["sdc_progress"].value[-1], m["sdc_progress"].valid[-1]
+    anyv = lambda v, ok: jnp.any((v > 0) & ok).astype(jnp.float32)
+    rate = lambda v, ok: jnp.sum((v > 0) & ok) / jnp.maximum(jnp.sum(ok), 1)
+    collision, offroad = anyv(ov, ov_ok), anyv(off, off_ok)
+    last_ok = jnp.max(jnp.where(div_ok, jnp.arange(div.shape[0]), -1))
+    return {
+        "offroad": offroad,
+        "collision": collision,
+        "kinematic_infeasibility": anyv(kim, kim_ok),
+        "failure": jnp.maximum(offroad, collision),
+        "ade": jnp.sum(jnp.where(div_ok, div, 0.0)) / jnp.maximum(jnp.sum(div_ok), 1),
+        "route_progress": jnp.where(prog_ok, prog, jnp.nan),
+        "offroad_step_rate": rate(off, off_ok),
+        "collision_step_rate": rate(ov, ov_ok),
+        "final_displacement": jnp.where(last_ok >= 0, div[jnp.maximum(last_ok, 0)], jnp.nan),
+    }
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled(actor_builder: ActorBuilder, others: str, init_steps: int, num_steps: int, max_edge: int,
+              keep_paths: bool):
+    def run(scenario, policy_params):
+        state = reset(scenario, max_edge, init_steps)
+        actor = agents.combine(actor_builder(policy_params), others_actor(others))
+        out = rollout(state, actor, num_steps, (), init_steps)
+        sdc = state.sdc_index
+        m = object_metrics_over_time(out.final_state, sdc, out.timesteps, EVAL_METRICS, init_steps)
+        traj = out.final_state.sim_trajectory
+        res = scenario_summary(m, traj.valid[sdc, out.timesteps])
+        if keep_paths:
+            res["sdc_xy"] = jnp.stack([traj.x[sdc, out.timesteps], traj.y[sdc, out.timesteps]], -1)
+            res["overlap_steps"] = m["overlap"].value
+            res["offroad_steps"] = m["offroad"].value
+        return res
+
+    return jax.jit(jax.vmap(run, in_axes=(0, None)))
+
+
+def evaluate_batch(actor_builder: ActorBuilder, policy_params, batch_scenario, *, others: str,
+                   init_steps: int = 11, num_steps: int = 80, keep_paths: bool = False) -> dict:
+    """Per-scenario results (numpy [B]) for one batched Scenario."""
+    fn = _compiled(actor_builder, others, init_steps, num_steps,
+                   edge_table_size(batch_scenario.roadgraph_points), keep_paths)
+    return jax.tree_util.tree_map(np.asarray, fn(batch_scenario, policy_params))
+
+
+def evaluate_scenarios(actor_builder: ActorBuilder, policy_params, parsed: list, *, others: str,
+                       batch_size: int = 8, init_steps: int = 11, num_steps: int = 80,
+                       keep_paths: bool = False) -> dict:
+    """Runs every scenario (list of ParsedScenario); returns arrays [num_scenarios]."""
+    from pidt.womd.reader import stack_scenarios
+
+    parts = []
+    for i in range(0, len(parsed), batch_size):
+        chunk = parsed[i:i + batch_size]
+        padded = chunk + [chunk[-1]] * (batch_size - len(chunk))
+        res = evaluate_batch(actor_builder, policy_params, stack_scenarios([p.scenario for p in padded]),
+                             others=others, init_steps=init_steps, num_steps=num_steps, keep_paths=keep_paths)
+        parts.append({k: v[:len(chunk)] for k, v in res.items()})
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def aggregate(per_scenario: dict) -> dict:
+    """Scenario means: event rates in %, ADE in m, route progress in %."""
+    pct = ("offroad", "collision", "kinematic_infeasibility", "failure", "offroad_step_rate",
+           "collision_step_rate")
+    out = {}
+    for k in SCENARIO_KEYS:
+        v = np.asarray(per_scenario[k], np.float64)
+        mean = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
+        out[k] = 100.0 * mean if k in pct or k == "route_progress" else mean
+    return out
+
+
+def mean_std(runs: list[dict]) -> dict:
+    """Across training seeds: {metric: {"mean": .., "std": ..}} (population std; 0 for one seed)."""
+    return {k: {"mean": float(np.mean([r[k] for r in runs])), "std": float(np.std([r[k] for r in runs]))}
+            for k in runs[0]}
+
+
+# Non-learned policies (their builders ignore the params argument).
+def log_expert(_params) -> agents.Actor:
+    return agents.expert_actor()
+
+
+def constant_velocity(_params) -> agents.Actor:
+    return agents.constant_velocity_actor()
