@@ -33,8 +33,8 @@ reward:                    # paper eqs. (3)-(5)
   discount: 1.0            # 0..1; the paper's return-to-go is undiscounted
 
 synth:                     # synthetic WOMD-format scenarios (stage synthesize)
-  num_train: 64            # scenarios in data/synth/train
-  num_validation: 16       # scenarios in data/synth/validation (disjoint generator seeds)
+  num_train: 200           # scenarios in data/synth/train (extract keeps ~20%)
+  num_validation: 24       # scenarios in data/synth/validation (disjoint generator seeds)
   scenarios_per_file: 8    # records per .tfrecord shard
   seed: 0                  # same seed -> byte-identical files
 

@@ -160,8 +160,8 @@ class Synth(Section):
     # data/synth/{train,validation}); small by default so the whole pipeline
     # runs in minutes on 2 cores. Scenario i of train uses generator index i,
     # of validation index 1_000_000_000 + i, so the splits never share a scenario.
-    num_train: int = param(64, min=1, max=1_000_000_000)
-    num_validation: int = param(16, min=1, max=1_000_000_000)
+    num_train: int = param(200, min=1, max=1_000_000_000)
+    num_validation: int = param(24, min=1, max=1_000_000_000)
     scenarios_per_file: int = param(8, min=1)
     seed: int = param(0, min=0)
 
