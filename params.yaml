@@ -109,3 +109,24 @@ train:                     # AdamW, linear warmup + cosine decay (paper gives no
 policy:                    # closed-loop DT policy
   target_return: 80.0      # initial return-to-go, decreased by each reward
   refine: true             # apply the PHNN-refined action when a PHNN is present
+
+adapt:                     # stage two: online imitative RL (paper Alg. 1)
+  oirl: true               # exploration rollouts of the policy in the second half
+  phnn: true               # joint DT + PHNN training; PHNN-refined actions
+  num_scenarios: 48        # scenarios rolled out, cycled over the training set
+  buffer_transitions: 1280 # A: D_trans capacity (transitions); full -> relabel -> D_traj
+  traj_capacity: 256       # episodes kept in D_traj (FIFO)
+  iterations: 100          # training steps per D_trans fill (paper: 1000)
+  lr: 0.0001
+  warmup_steps: 20
+  explore_target_return: 80.0  # return-to-go conditioning of exploration rollouts
+  hes:                     # hybrid experience sampling (Sec. IV-C)
+    enabled: true
+    capacity: 512          # windows in each of D_single / D_overall
+    every: 16              # episodes between priority refreshes
+    ratio: 0.25            # share of each batch drawn from the HES buffers
+
+evaluate:                  # closed-loop evaluation (Tables II-III)
+  seeds: [0, 1, 2]         # training seeds; results are mean +- std over them
+  batch_size: 8            # scenarios per jit(vmap) call
+  worst_n: 3               # worst scenarios rendered to reports/worst

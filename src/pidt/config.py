@@ -317,6 +317,43 @@ class Policy(Section):
 
 
 @dataclass(frozen=True)
+class Hes(Section):
+    # Hybrid experience sampling (paper Sec. IV-C); capacities, refresh
+    # interval and mixing ratio are not given in the paper.  The switch is
+    # `adapt.hes.enabled` (adapt.hes is this section, so it cannot also be a bool).
+    enabled: bool = True
+    capacity: int = param(512, min=1)  # windows in each of D_single and D_overall
+    every: int = param(16, min=1)  # episodes between priority refreshes
+    ratio: float = param(0.25, min=0.0, max=1.0)  # share of each batch from the HES buffers
+
+
+@dataclass(frozen=True)
+class Adapt(Section):
+    # Stage two, the paper's Algorithm 1. The switches make each row of the
+    # paper's Table I one `dvc exp run -S adapt.hes=false ...`.
+    oirl: bool = True  # exploration rollouts of the policy in the second half
+    phnn: bool = True  # joint DT + PHNN training, PHNN-refined actions
+    num_scenarios: int = param(48, min=2)  # scenarios rolled out (cycled over the training set)
+    buffer_transitions: int = param(1280, min=1)  # A, capacity of D_trans
+    traj_capacity: int = param(256, min=1)  # episodes kept in D_traj
+    iterations: int = param(100, min=1)  # training steps per D_trans fill (paper: 1000)
+    lr: float = param(1e-4, gt=0.0)
+    warmup_steps: int = param(20, min=0)
+    # Return-to-go that exploration rollouts are conditioned on.
+    explore_target_return: float = 80.0
+    hes: Hes = field(default_factory=Hes)
+
+
+@dataclass(frozen=True)
+class Evaluate(Section):
+    # Training seeds: every learned policy is trained once per seed and
+    # reported as mean +- std (paper: 3 seeds).
+    seeds: tuple[int, ...] = param((0, 1, 2), nonempty=True)
+    batch_size: int = param(8, min=1)  # scenarios per jit(vmap) call
+    worst_n: int = param(3, min=0)  # worst scenarios rendered to reports/worst
+
+
+@dataclass(frozen=True)
 class Params(Section):
     """The whole of ``params.yaml``."""
 
@@ -331,6 +368,8 @@ class Params(Section):
     model: Model = field(default_factory=Model)
     train: Train = field(default_factory=Train)
     policy: Policy = field(default_factory=Policy)
+    adapt: Adapt = field(default_factory=Adapt)
+    evaluate: Evaluate = field(default_factory=Evaluate)
 
 
 # --------------------------------------------------------------------------

@@ -58,13 +58,19 @@ def edge_table_size(roadgraph) -> int:
 
 
 def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_candidates: int,
-               init_steps: int, num_steps: int, future_steps: int, max_edge_points: int):
-    """A function Scenario -> episode dict for ONE scenario (vmap it)."""
+               init_steps: int, num_steps: int, future_steps: int, max_edge_points: int,
+               actor_builder=None):
+    """A function (Scenario, policy_params) -> episode dict for ONE scenario (vmap it).
+
+    actor_builder(policy_params) -> Actor drives the SDC (exploration
+    rollouts of the online loop); None = the expert through `dynamics`.
+    """
     label_model = BicycleModel(max_accel=np.inf, max_steering=np.inf)
 
-    def run(scenario):
+    def run(scenario, policy_params=None):
         state = reset(scenario, max_edge_points, init_steps)
-        actor = agents.combine(agents.expert_actor(dynamics), others_actor(others))
+        sdc_actor = agents.expert_actor(dynamics) if actor_builder is None else actor_builder(policy_params)
+        actor = agents.combine(sdc_actor, others_actor(others))
         # Only the SDC is scored, so metrics are rebuilt for its row alone
         # after the scan instead of for all 128 objects at every step.
         out = rollout(state, actor, num_steps, (), init_steps)
@@ -72,7 +78,7 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
         t_ctrl = out.timesteps[:-1]
         metrics = object_metrics_over_time(final, sdc, out.timesteps, EPISODE_METRICS, init_steps)
         rewards = R.reward_from_metrics(jax.tree_util.tree_map(lambda a: a[1:, None], metrics), reward_cfg, 0)
-        if isinstance(dynamics, BicycleModel):
+        if actor_builder is not None or isinstance(dynamics, BicycleModel):
             action, action_valid = out.action[:, sdc, :2], out.action_valid[:, sdc]
         else:  # label the realized transitions with the (unclipped) bicycle inverse
             now = jax.vmap(lambda t: kinematics_at(final.sim_trajectory, t))(t_ctrl)
@@ -104,15 +110,20 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
 
 @functools.lru_cache(maxsize=16)
 def _compiled(key):
-    return jax.jit(jax.vmap(episode_fn(**dict(key))))
+    return jax.jit(jax.vmap(episode_fn(**dict(key)), in_axes=(0, None)))
 
 
-def expert_episodes(batch_scenario, params) -> dict:
-    """Runs expert episodes for a batched Scenario [B]; returns numpy arrays [B, ...]."""
+def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=None, others=None) -> dict:
+    """Runs episodes for a batched Scenario [B]; returns numpy arrays [B, ...].
+
+    Expert by default; with `actor_builder` (hashable, e.g. a
+    pidt.closed_loop.DTPolicy) the SDC is driven by actor_builder(policy_params).
+    """
     ro, sim = params.rollout, params.sim
     key = (
+        ("actor_builder", actor_builder),
         ("dynamics", make_dynamics(ro.dynamics, sim.dynamics)),
-        ("others", ro.others),
+        ("others", ro.others if others is None else others),
         ("reward_cfg", params.reward),
         ("obs_cfg", O.obs_config(params.obs)),
         ("num_candidates", params.obs.roadgraph_candidates),
@@ -121,7 +132,7 @@ def expert_episodes(batch_scenario, params) -> dict:
         ("future_steps", ro.future_steps),
         ("max_edge_points", edge_table_size(batch_scenario.roadgraph_points)),
     )
-    out = _compiled(key)(batch_scenario)
+    out = _compiled(key)(batch_scenario, policy_params)
     return jax.tree_util.tree_map(np.asarray, out)
 
 

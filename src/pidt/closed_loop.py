@@ -1,0 +1,58 @@
+"""Learned policies as hashable actor builders for the simulator.
+
+`DTPolicy(...)(params)` is a pidt.sim Actor driving the SDC with the network
+whose parameters are `params` (an nnx pure dict), observing through pidt.obs
+and conditioning on the return-to-go (pidt.policy).  The builder is a frozen
+dataclass, so jit caches (expert.expert_episodes, evaluate.evaluate_batch)
+compile once per network architecture, with the weights as arguments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from flax import nnx
+
+from pidt import obs as O
+from pidt import rewards as R
+from pidt.obs_types import ObsConfig
+from pidt.policy import policy_actor
+from pidt.sim.dynamics import BicycleModel
+
+
+@dataclass(frozen=True)
+class DTPolicy:
+    graphdef: Any
+    obs_cfg: ObsConfig
+    num_candidates: int
+    reward_cfg: Any  # pidt.config.Reward
+    target_return: float
+    refine: bool = True
+    dynamics: BicycleModel = BicycleModel()
+
+    def __call__(self, params):
+        net = nnx.merge(self.graphdef, params)
+        return policy_actor(
+            net,
+            observe=lambda s, ctx: O.observe(s, ctx, self.obs_cfg),
+            reward_fn=lambda s: R.state_reward(s, self.reward_cfg),
+            target_return=self.target_return,
+            prepare=lambda s: O.prepare(s, self.obs_cfg, self.num_candidates),
+            refine=self.refine,
+            dynamics=self.dynamics,
+        )
+
+
+def dt_policy(net, params, target_return: float | None = None) -> tuple[DTPolicy, Any]:
+    """(builder, weights) for a PolicyNet under the run's params."""
+    graphdef, variables = nnx.split(net)
+    d = params.sim.dynamics
+    builder = DTPolicy(
+        graphdef=graphdef, obs_cfg=O.obs_config(params.obs), num_candidates=params.obs.roadgraph_candidates,
+        reward_cfg=params.reward,
+        target_return=params.policy.target_return if target_return is None else target_return,
+        refine=params.policy.refine,
+        dynamics=BicycleModel(dt=d.dt, max_accel=d.max_accel, max_steering=d.max_steering),
+    )
+    return builder, nnx.to_pure_dict(variables)
