@@ -10,8 +10,19 @@ from pidt.obs_types import ObsConfig
 CFG = ObsConfig(history=3, num_objects=4, num_polylines=3, points_per_polyline=5, num_lights=2)
 
 
+class _Jitted:
+    """The encoder called through nnx.jit (one compile per input shape)."""
+
+    def __init__(self, enc):
+        self.enc = enc
+        self.fn = nnx.jit(lambda e, o: e(o))
+
+    def __call__(self, obs):
+        return self.fn(self.enc, obs)
+
+
 def _encoder():
-    return SceneEncoder(16, 8, CFG, rngs=nnx.Rngs(0))
+    return _Jitted(SceneEncoder(16, 8, CFG, rngs=nnx.Rngs(0)))
 
 
 def _obs(seed=0, shape=(2,)):

@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 from flax import nnx
 
-from pidt.models.phnn import PHNN, PhnnConfig, motion_to_action, phnn_loss
+from pidt.models.phnn import PHNN, PhnnConfig, motion_to_action
+from pidt.models.phnn import phnn_loss as _phnn_loss
+
+phnn_loss = nnx.jit(_phnn_loss)
 
 jax.config.update("jax_enable_x64", False)
 
@@ -107,5 +110,5 @@ def test_phnn_loss_is_zero_on_consistent_futures_and_masks():
     assert float(phnn_loss(phnn, speed, action, bad, ones.at[0, 0, 2].set(False), step_mask)) < 1e-8
     assert float(phnn_loss(phnn, speed, action, bad, ones, step_mask.at[0, 0].set(False))) < 1e-8
     # Differentiable in the action (joint training reaches the DT).
-    g = jax.grad(lambda a: phnn_loss(phnn, speed, a, bad, ones, step_mask))(action)
+    g = jax.grad(lambda a: _phnn_loss(phnn, speed, a, bad, ones, step_mask))(action)
     assert float(jnp.abs(g).max()) > 0

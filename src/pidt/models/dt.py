@@ -27,6 +27,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import nnx, struct
 
 from pidt.models.encoder import SceneEncoder
@@ -85,12 +86,26 @@ def config_from_params(model, dynamics) -> DTConfig:
                     max_steering=dynamics.max_steering)
 
 
-def dropout(x, rate: float, key):
-    """Inverted dropout; identity when key is None (evaluation)."""
+def dropout(x, rate: float, key, uniform=None):
+    """Inverted dropout; identity when key is None (evaluation).
+
+    `uniform` (same shape as x) replaces drawing from `key`: one draw shared
+    by several dropout sites keeps the number of inlined PRNG computations,
+    and so the compile time, low."""
     if key is None or rate == 0.0:
         return x
-    keep = jax.random.bernoulli(key, 1.0 - rate, x.shape)
-    return jnp.where(keep, x / (1.0 - rate), 0.0)
+    u = jax.random.uniform(key, x.shape) if uniform is None else uniform
+    return jnp.where(u >= rate, x / (1.0 - rate), 0.0)
+
+
+def _uniform_split(key, rate: float, *shapes):
+    """One uniform draw cut into arrays of `shapes` (None when no dropout)."""
+    if key is None or rate == 0.0:
+        return (None,) * len(shapes)
+    sizes = [int(np.prod(s)) for s in shapes]
+    flat = jax.random.uniform(key, (sum(sizes),))
+    cuts = np.cumsum(sizes)[:-1]
+    return tuple(part.reshape(s) for part, s in zip(jnp.split(flat, cuts), shapes))
 
 
 def layer_norm(x, scale, bias, eps=1e-5):
@@ -138,7 +153,8 @@ class Blocks(nnx.Module):
             w, pk, pv, k_layer = layer
             b, t, d = x.shape
             hd = d // heads
-            ks = jax.random.split(k_layer, 3) if k_layer is not None else (None,) * 3
+            s_all = pk.shape[2] + t
+            u_att, u_proj, u_mlp = _uniform_split(k_layer, rate, (b, heads, t, s_all), x.shape, x.shape)
             h = layer_norm(x, w["ln1_scale"], w["ln1_bias"])
             qkv = h @ w["qkv"] + w["qkv_bias"]
             q, k, v = (a.reshape(b, t, heads, hd).transpose(0, 2, 1, 3)
@@ -147,12 +163,12 @@ class Blocks(nnx.Module):
             v_all = jnp.concatenate([pv, v], axis=2)
             att = jnp.einsum("bhqc,bhkc->bhqk", q, k_all) / jnp.sqrt(hd).astype(x.dtype)
             att = jnp.where(allowed[:, None], att, NEG_INF)
-            att = dropout(jax.nn.softmax(att, axis=-1), rate, ks[0])
+            att = dropout(jax.nn.softmax(att, axis=-1), rate, k_layer, u_att)
             y = jnp.einsum("bhqk,bhkc->bhqc", att, v_all).transpose(0, 2, 1, 3).reshape(b, t, d)
-            x = x + dropout(y @ w["proj"] + w["proj_bias"], rate, ks[1])
+            x = x + dropout(y @ w["proj"] + w["proj_bias"], rate, k_layer, u_proj)
             h = layer_norm(x, w["ln2_scale"], w["ln2_bias"])
             h = jax.nn.gelu(h @ w["fc"] + w["fc_bias"]) @ w["fc_out"] + w["fc_out_bias"]
-            return x + dropout(h, rate, ks[2]), (k, v)
+            return x + dropout(h, rate, k_layer, u_mlp), (k, v)
 
         x, (new_k, new_v) = jax.lax.scan(block, x, (weights, past_k, past_v, keys))
         return x, new_k, new_v

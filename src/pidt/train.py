@@ -1,0 +1,314 @@
+"""Training: losses, the pure data-parallel train step, checkpointed `fit`.
+
+Loss per real (mask) step of a window, averaged over real steps:
+
+  action   mean over (accel, curvature) of ((pred - clip(target)) / bound)^2
+           The bounds (6 m/s^2, 0.3 1/m) put both components on the same
+           [-1, 1] scale, so curvature is not drowned by acceleration; the
+           target is clipped to the bounds because the tanh head cannot go past
+           them (expert inverse-kinematics actions sometimes do).
+  phnn     (when the net has a PHNN and train.phnn_weight > 0) the PHNN
+           rollout's mean squared position error against the logged future
+           positions (m^2), weighted by phnn_weight; gradients reach the DT
+           through the action it feeds the PHNN (joint training, stage two).
+
+Optimiser: global-norm clipping, AdamW (decay on matrices only), linear
+warmup then cosine decay over train.steps.
+
+Data parallel: one Mesh over all devices (axis "data"); the batch is sharded
+on axis 0, parameters and optimiser state are replicated, and jit inserts the
+gradient all-reduce.  `get_batch(step)` returns the process-local rows of
+the global batch (all of it in a single process).
+
+Checkpoints (orbax CheckpointManager) in `checkpoint_dir/<step>/` with items
+`state` ({"params", "opt_state", "step"}) and `meta` (JSON: step, the model
+section).  `fit` resumes from the latest one; because batches are a pure
+function of the step and dropout keys are fold_in(seed, step), a resumed run
+ends bit-identical to an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import orbax.checkpoint as ocp
+from flax import nnx
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from pidt.models.build import PolicyNet, build_model
+from pidt.models.phnn import phnn_loss
+from pidt.obs_types import ObsConfig, Window
+
+
+class NonFiniteLossError(FloatingPointError):
+    """The loss became NaN or inf; the message names the step and the last good checkpoint."""
+
+
+# ---------------------------------------------------------------------------
+# Losses
+
+
+def action_loss(pred, target, mask, bounds):
+    """Bound-scaled masked MSE: pred, target [B, C, 2], mask [B, C]."""
+    err = ((pred - jnp.clip(target, -bounds, bounds)) / bounds) ** 2
+    w = mask.astype(err.dtype)
+    return jnp.sum(err.mean(-1) * w) / jnp.maximum(jnp.sum(w), 1.0)
+
+
+def losses(net: PolicyNet, batch: Window, key, phnn_weight: float):
+    """(total loss, metrics) of one batch; `key` None = no dropout."""
+    dt = net.dt
+    pred = dt(batch.obs, batch.rtg, batch.action, batch.timestep, batch.mask, key=key)
+    act = action_loss(pred, batch.action, batch.mask, dt.cfg.action_bounds)
+    metrics = {"action_loss": act}
+    total = act
+    if net.phnn is not None and phnn_weight > 0:
+        speed = batch.obs.sdc[..., -1, 3]  # current SDC speed (the last history step)
+        ph = phnn_loss(net.phnn, speed, pred, batch.future_xy, batch.future_mask, batch.mask)
+        metrics["phnn_loss"] = ph
+        total = total + phnn_weight * ph
+    metrics["loss"] = total
+    return total, metrics
+
+
+# ---------------------------------------------------------------------------
+# Optimiser and the pure step
+
+
+def lr_schedule(train) -> optax.Schedule:
+    return optax.warmup_cosine_decay_schedule(
+        init_value=0.0, peak_value=train.lr, warmup_steps=train.warmup_steps,
+        decay_steps=max(train.steps, train.warmup_steps + 1),
+        end_value=train.lr * train.end_lr_ratio)
+
+
+def make_optimizer(train) -> optax.GradientTransformation:
+    decay_mask = lambda params: jax.tree.map(lambda p: p.ndim >= 2, params)
+    return optax.chain(
+        optax.clip_by_global_norm(train.grad_clip),
+        optax.adamw(lr_schedule(train), b1=train.b1, b2=train.b2,
+                    weight_decay=train.weight_decay, mask=decay_mask))
+
+
+def init_state(net: PolicyNet, tx: optax.GradientTransformation):
+    """(graphdef, state) with state = {"params", "opt_state", "step"} of plain arrays."""
+    graphdef, variables = nnx.split(net)
+    params = nnx.to_pure_dict(variables)
+    return graphdef, {"params": params, "opt_state": tx.init(params),
+                      "step": jnp.zeros((), jnp.int32)}
+
+
+def make_train_step(graphdef, tx, phnn_weight: float, seed: int) -> Callable:
+    """Pure step(state, batch) -> (state, metrics); jit it (see `jit_train_step`)."""
+    base_key = jax.random.key(seed)
+
+    def step(state, batch):
+        key = jax.random.fold_in(base_key, state["step"])
+
+        def loss_of(params):
+            return losses(nnx.merge(graphdef, params), batch, key, phnn_weight)
+
+        (_, metrics), grads = jax.value_and_grad(loss_of, has_aux=True)(state["params"])
+        updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
+        params = optax.apply_updates(state["params"], updates)
+        metrics["grad_norm"] = optax.tree.norm(grads)
+        return {"params": params, "opt_state": opt_state, "step": state["step"] + 1}, metrics
+
+    return step
+
+
+def data_mesh(devices=None) -> Mesh:
+    devices = jax.devices() if devices is None else devices
+    return Mesh(np.asarray(devices), ("data",))
+
+
+def jit_train_step(step_fn: Callable, mesh: Mesh) -> Callable:
+    replicated = NamedSharding(mesh, PartitionSpec())
+    sharded = NamedSharding(mesh, PartitionSpec("data"))
+    return jax.jit(step_fn, in_shardings=(replicated, sharded), out_shardings=(replicated, replicated))
+
+
+def shard_batch(batch: Window, mesh: Mesh) -> Window:
+    """Process-local numpy rows -> global jax arrays sharded on axis 0."""
+    sharded = NamedSharding(mesh, PartitionSpec("data"))
+    return jax.tree.map(lambda a: jax.make_array_from_process_local_data(sharded, np.asarray(a)),
+                        batch)
+
+
+def init_distributed() -> bool:
+    """jax.distributed.initialize() when a cluster launcher is detected.
+
+    Must run before anything touches a JAX backend; `fit` calls it, but a
+    stage that uses JAX earlier should call it first thing."""
+    cluster = bool(os.environ.get("JAX_COORDINATOR_ADDRESS")) or int(
+        os.environ.get("SLURM_NTASKS", "1")) > 1
+    if cluster and not jax.distributed.is_initialized():
+        jax.distributed.initialize()
+    return cluster
+
+
+# ---------------------------------------------------------------------------
+# Checkpoints
+
+
+def checkpoint_manager(checkpoint_dir, keep: int) -> ocp.CheckpointManager:
+    return ocp.CheckpointManager(
+        Path(checkpoint_dir).absolute(),
+        options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=True))
+
+
+def _abstract(tree, sharding):
+    return jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding), tree)
+
+
+def _restore(mngr: ocp.CheckpointManager, step: int, like_state, sharding):
+    out = mngr.restore(step, args=ocp.args.Composite(
+        state=ocp.args.StandardRestore(_abstract(like_state, sharding)),
+        meta=ocp.args.JsonRestore()))
+    return out["state"], out["meta"]
+
+
+def restore_model(checkpoint_dir, params, step: int | None = None,
+                  obs_cfg: ObsConfig | None = None) -> PolicyNet:
+    """The PolicyNet saved in `checkpoint_dir` (latest step by default)."""
+    net = build_model(params, obs_cfg=obs_cfg)
+    graphdef, like = init_state(net, make_optimizer(params.train))
+    mngr = checkpoint_manager(checkpoint_dir, params.train.keep_checkpoints)
+    step = mngr.latest_step() if step is None else step
+    if step is None:
+        raise FileNotFoundError(f"no checkpoint in {checkpoint_dir}")
+    state, _ = _restore(mngr, step, like, NamedSharding(data_mesh(), PartitionSpec()))
+    mngr.close()
+    return nnx.merge(graphdef, state["params"])
+
+
+# ---------------------------------------------------------------------------
+# fit
+
+
+_STEP_CACHE: dict = {}
+
+
+def _cached_step(graphdef, tx, params, obs_cfg, mesh):
+    """The jitted step, reused by later fits of the same configuration in this
+    process (the online loop calls fit repeatedly): no recompilation."""
+    key = (params.model, params.sim.dynamics, params.train, params.seed, params.obs, obs_cfg, mesh)
+    if key not in _STEP_CACHE:
+        _STEP_CACHE[key] = jit_train_step(
+            make_train_step(graphdef, tx, params.train.phnn_weight, params.seed), mesh)
+    return _STEP_CACHE[key]
+
+
+@dataclasses.dataclass
+class FitResult:
+    net: PolicyNet  # the trained network (parameters replicated on the mesh)
+    step: int  # steps done (== until_step)
+    metrics: dict[str, float]  # of the last step run ({} if nothing ran)
+    resumed_from: int | None  # checkpoint step the run started from
+
+
+def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
+        until_step: int | None = None, obs_cfg: ObsConfig | None = None,
+        init_from=None, live=None, progress: bool = False,
+        on_metrics: Callable[[int, dict[str, float]], None] | None = None) -> FitResult:
+    """Trains `build_model(params)` on get_batch(0 .. until_step-1).
+
+    params: pidt.config.Params (model, train, sim.dynamics, obs, seed).
+    until_step: stop after this many steps in total (default train.steps); the
+      LR schedule always spans train.steps, so the online loop can call fit
+      repeatedly with growing until_step on the same checkpoint_dir.
+    init_from: a checkpoint dir whose latest parameters initialise a fresh run
+      (stage two from stage one); ignored when checkpoint_dir has a checkpoint.
+    live: a dvclive.Live (metrics logged as train/<name> every log_every).
+    on_metrics(step, metrics): called every log_every steps with floats.
+    Raises NonFiniteLossError on a NaN/inf loss; the step's state is not saved.
+    """
+    init_distributed()
+    tcfg = params.train
+    until = tcfg.steps if until_step is None else until_step
+    mesh = data_mesh()
+    if tcfg.batch_size % mesh.size:
+        raise ValueError(f"train.batch_size {tcfg.batch_size} is not divisible by the "
+                         f"{mesh.size} devices")
+    replicated = NamedSharding(mesh, PartitionSpec())
+    tx = make_optimizer(tcfg)
+    net = build_model(params, obs_cfg=obs_cfg)
+    graphdef, state = init_state(net, tx)
+    meta = {"model": params.model.as_dict()}
+
+    mngr = checkpoint_manager(checkpoint_dir, tcfg.keep_checkpoints)
+    resumed_from = mngr.latest_step()
+    if resumed_from is not None:
+        state, saved_meta = _restore(mngr, resumed_from, state, replicated)
+        if saved_meta.get("model") != meta["model"]:
+            raise ValueError(f"{checkpoint_dir}: checkpoint step {resumed_from} was trained with "
+                             f"another model section; use a fresh checkpoint_dir")
+    elif init_from is not None:
+        src = checkpoint_manager(init_from, tcfg.keep_checkpoints)
+        if src.latest_step() is None:
+            raise FileNotFoundError(f"init_from: no checkpoint in {init_from}")
+        loaded, _ = _restore(src, src.latest_step(), state, replicated)
+        src.close()
+        state = dict(state, params=loaded["params"])
+    state = jax.device_put(state, replicated)
+    start = int(state["step"])
+
+    step_fn = _cached_step(graphdef, tx, params, obs_cfg, mesh)
+    local_rows = tcfg.batch_size // jax.process_count()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=until, initial=start, desc="train", unit="step")
+    last: dict[str, float] = {}
+
+    def save(step):
+        mngr.save(step, args=ocp.args.Composite(
+            state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave({**meta, "step": step})))
+
+    try:
+        for k in range(start, until):
+            batch = get_batch(k)
+            rows = jax.tree.leaves(batch)[0].shape[0]
+            if rows != local_rows:
+                raise ValueError(f"get_batch({k}) returned {rows} rows; expected "
+                                 f"train.batch_size / processes = {local_rows}")
+            new_state, metrics = step_fn(state, shard_batch(batch, mesh))
+            last = {name: float(v) for name, v in jax.device_get(metrics).items()}
+            if not math.isfinite(last["loss"]):
+                mngr.wait_until_finished()
+                raise NonFiniteLossError(
+                    f"non-finite loss {last['loss']} at step {k} (batch get_batch({k})); "
+                    f"training stopped, the last good checkpoint is step "
+                    f"{mngr.latest_step()} in {checkpoint_dir}")
+            state = new_state
+            done = k + 1
+            if done % tcfg.log_every == 0 or done == until:
+                last["lr"] = float(lr_schedule(tcfg)(k))
+                if on_metrics is not None:
+                    on_metrics(done, last)
+                if live is not None:
+                    live.step = done
+                    for name, v in last.items():
+                        live.log_metric(f"train/{name}", v)
+                    live.next_step()
+            if done % tcfg.checkpoint_every == 0 or done == until:
+                save(done)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{last['loss']:.4f}")
+        mngr.wait_until_finished()
+    finally:
+        if bar is not None:
+            bar.close()
+        mngr.close()
+    return FitResult(nnx.merge(graphdef, state["params"]), max(until, start), last, resumed_from)

@@ -1,0 +1,83 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+
+from pidt import sim
+from pidt.models import PolicyNet
+from pidt.models.dt import DTConfig
+from pidt.models.phnn import PhnnConfig
+from pidt.obs_types import ObsConfig, zeros_observation
+from pidt.policy import policy_actor
+from pidt.sim.scene import straight_road
+from pidt.sim.state import count_road_edges
+
+OBS = ObsConfig(history=2, num_objects=2, num_polylines=2, points_per_polyline=3, num_lights=2)
+CFG = DTConfig(width=16, blocks=2, heads=2, point_width=8, context=3, dropout=0.0)
+
+
+def _state():
+    sc = straight_road([(0, 0, 5, 4, 2), (30, 0, 8, 4, 2)])
+    return sim.reset(sc, count_road_edges(sc.roadgraph_points))
+
+
+def observe(state, ctx):
+    """Stand-in observation: the SDC's current kinematics and a goal ahead."""
+    cur = state.current
+    row = jnp.stack([cur.x[0], cur.y[0], cur.yaw[0], cur.speed[0], 4.0, 2.0])
+    obs = zeros_observation(OBS)
+    return obs.replace(sdc=jnp.broadcast_to(row, obs.sdc.shape), sdc_mask=jnp.ones_like(obs.sdc_mask),
+                       goal=jnp.array([ctx - cur.x[0], -cur.y[0]]))
+
+
+def reward_fn(state):
+    return 1.0 + 0.1 * state.current.x[0]
+
+
+def _run(net, steps, refine=True):
+    """Steps the actor by hand, recording what the policy saw."""
+    actor = policy_actor(net, observe, reward_fn, target_return=50.0, prepare=lambda s: 100.0,
+                         refine=refine)
+    step = jax.jit(actor.step)
+    state, carry = _state(), actor.init(_state())
+    seen = []
+    for _ in range(steps):
+        out, carry = step(state, carry)
+        seen.append((observe(state, 100.0), carry.rtg, carry.prev_action, reward_fn(state)))
+        state = sim.step(state, out.update, out.controlled)
+    return state, seen
+
+
+def test_cached_policy_matches_full_recompute_and_conditions_on_return():
+    net = PolicyNet(CFG, None, OBS, rngs=nnx.Rngs(1))
+    final, seen = _run(net, 6)  # 6 steps > context 3
+    obs = jax.tree.map(lambda *a: jnp.stack(a)[None], *[s[0] for s in seen])
+    rtg = jnp.stack([s[1] for s in seen])[None]
+    applied = jnp.stack([s[2] for s in seen])[None]
+    rewards = [float(s[3]) for s in seen]
+    # g_0 = target; then g_t = g_{t-1} - r_t (reward received on arriving in state t).
+    np.testing.assert_allclose(rtg[0], 50.0 - np.concatenate([[0.0], np.cumsum(rewards[1:])]), rtol=1e-5)
+    full = nnx.jit(lambda m, *a: m(*a))(net.dt, obs, rtg, applied, jnp.arange(6)[None], jnp.ones((1, 6), bool))
+    np.testing.assert_allclose(applied[0], full[0], atol=1e-5)  # no PHNN: applied = DT action
+    # The SDC moved by the bicycle model under those actions; the other object replays its log.
+    assert float(final.current.x[0]) > 2.0
+    np.testing.assert_allclose(final.current.x[1], final.log_trajectory.x[1, 16], atol=1e-5)
+
+
+def test_phnn_refined_policy_runs_inside_a_jitted_rollout():
+    net = PolicyNet(CFG, PhnnConfig(horizon=2, hidden=8), OBS, rngs=nnx.Rngs(2))
+    graphdef, params = nnx.split(net)
+
+    @jax.jit
+    def run(params, state):
+        actor = policy_actor(nnx.merge(graphdef, params), observe, reward_fn, target_return=50.0,
+                             prepare=lambda s: 100.0)
+        return sim.rollout(state, sim.combine(sim.log_playback_actor(), actor), 5, ())
+
+    out = run(params, _state())
+    assert out.action.shape == (5, 2, 2) and bool(out.controlled[:, 0].all())
+    assert not bool(out.controlled[:, 1].any())
+    # At initialisation the PHNN is the identity, so the refined action is the DT's
+    # (through the bicycle inverse), and the SDC follows it.
+    assert np.all(np.isfinite(np.asarray(out.action)))
+    assert np.all(np.abs(np.asarray(out.action[:, 0])) <= np.float32([6.0, 0.3]))

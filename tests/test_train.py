@@ -1,0 +1,137 @@
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pidt import train
+from pidt.config import Params, from_dict
+from pidt.models.synthetic import random_window
+from pidt.obs_types import ObsConfig
+
+OBS = ObsConfig(history=2, num_objects=2, num_polylines=2, points_per_polyline=3, num_lights=2)
+CONTEXT, HORIZON = 3, 2
+
+
+def _params(**train_kw):
+    return from_dict(Params, {
+        "model": {"context": CONTEXT,
+                  "tiny": {"width": 16, "blocks": 1, "heads": 2, "point_width": 8},
+                  "phnn": {"horizon": HORIZON, "hidden": 8}},
+        "train": {"steps": 8, "batch_size": 4, "warmup_steps": 2, "checkpoint_every": 3,
+                  "log_every": 1, "keep_checkpoints": 5, **train_kw}})
+
+
+def _batches(step):
+    return random_window(OBS, 4, CONTEXT, HORIZON, seed=step)
+
+
+def _fit(params, get_batch, ckpt, **kw):
+    return train.fit(params, get_batch, ckpt, obs_cfg=OBS, **kw)
+
+
+def _leaves(net):
+    from flax import nnx
+
+    return [np.asarray(a) for a in jax.tree.leaves(nnx.state(net))]
+
+
+def test_action_loss_is_bound_scaled_masked_and_clips_targets():
+    bounds = jnp.array([6.0, 0.3])
+    pred = jnp.zeros((1, 2, 2))
+    target = jnp.array([[[3.0, 0.0], [100.0, 100.0]]])
+    loss = train.action_loss(pred, target, jnp.array([[True, False]]), bounds)
+    np.testing.assert_allclose(loss, 0.5**2 / 2, rtol=1e-6)  # (3/6)^2 over two components
+    loss = train.action_loss(pred, target, jnp.array([[False, True]]), bounds)
+    np.testing.assert_allclose(loss, 1.0, rtol=1e-6)  # clipped to the bounds: (6/6)^2, (0.3/0.3)^2
+
+
+def test_loss_falls_on_a_fixed_batch(tmp_path):
+    fixed = _batches(0)
+    seen = []
+    _fit(_params(steps=40, lr=3e-3, checkpoint_every=1000), lambda k: fixed, tmp_path,
+         on_metrics=lambda k, m: seen.append(m["loss"]))
+    assert len(seen) == 40 and all(np.isfinite(seen))
+    assert np.mean(seen[-5:]) < 0.5 * np.mean(seen[:3])
+
+
+def test_interrupted_run_resumes_to_the_same_parameters(tmp_path):
+    params = _params()
+    whole = _fit(params, _batches, tmp_path / "whole")
+
+    def flaky(step):
+        if step == 7:
+            raise KeyboardInterrupt("simulated kill")
+        return _batches(step)
+
+    with pytest.raises(KeyboardInterrupt):
+        _fit(params, flaky, tmp_path / "cut")
+    resumed = _fit(params, _batches, tmp_path / "cut")
+    assert resumed.resumed_from == 6 and resumed.step == 8
+    for a, b in zip(_leaves(whole.net), _leaves(resumed.net)):
+        np.testing.assert_array_equal(a, b)
+    restored = train.restore_model(tmp_path / "cut", params, obs_cfg=OBS)
+    for a, b in zip(_leaves(whole.net), _leaves(restored)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_nan_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(tmp_path):
+    params = _params()
+
+    def poisoned(step):
+        w = _batches(step)
+        if step == 4:
+            w = w.replace(rtg=np.full_like(w.rtg, np.nan))
+        return w
+
+    with pytest.raises(train.NonFiniteLossError, match=r"at step 4.*last good checkpoint is step 3"):
+        _fit(params, poisoned, tmp_path)
+    net = train.restore_model(tmp_path, params, obs_cfg=OBS)
+    assert all(np.isfinite(a).all() for a in _leaves(net))
+    # Fixing the data and rerunning resumes from the good checkpoint.
+    assert _fit(params, _batches, tmp_path).resumed_from == 3
+
+
+DATA_PARALLEL = textwrap.dedent("""
+    import json, jax, numpy as np
+    from pidt import train
+    from pidt.config import Params, from_dict
+    from pidt.models import build_model
+    from pidt.models.synthetic import random_window
+    from pidt.obs_types import ObsConfig
+    assert len(jax.devices()) == 2, jax.devices()
+    obs = ObsConfig(history=2, num_objects=2, num_polylines=2, points_per_polyline=3, num_lights=2)
+    params = from_dict(Params, {"model": {"context": 3, "tiny": {"width": 16, "blocks": 1,
+                       "heads": 2, "point_width": 8, "dropout": 0.0}, "phnn": {"horizon": 2, "hidden": 8}},
+                       "train": {"batch_size": 4}})
+    batch = random_window(obs, 4, 3, 2, seed=0)
+    tx = train.make_optimizer(params.train)
+    out = {}
+    for n in (1, 2):
+        mesh = train.data_mesh(jax.devices()[:n])
+        graphdef, state = train.init_state(build_model(params, obs_cfg=obs), tx)
+        step = train.jit_train_step(train.make_train_step(graphdef, tx, 0.0, 0), mesh)
+        state, metrics = step(state, train.shard_batch(batch, mesh))
+        state, metrics = step(state, train.shard_batch(batch, mesh))
+        out[n] = {"loss": float(metrics["loss"]), "shards": len(
+                  train.shard_batch(batch, mesh).action.addressable_shards),
+                  "params": [np.asarray(a).ravel()[:8].tolist() for a in jax.tree.leaves(state["params"])]}
+    print(json.dumps(out))
+""")
+
+
+def test_data_parallel_step_matches_one_device():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    res = subprocess.run([sys.executable, "-c", DATA_PARALLEL], env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["2"]["shards"] == 2 and out["1"]["shards"] == 1
+    np.testing.assert_allclose(out["2"]["loss"], out["1"]["loss"], rtol=1e-5)
+    for a, b in zip(out["1"]["params"], out["2"]["params"]):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
