@@ -167,8 +167,15 @@ def observe_rollout(final_state: SimState, ctx: ObsContext, timesteps, cfg: ObsC
 
 
 def future_positions(state: SimState, timesteps, horizon: int):
-    """Logged SDC positions at t+1..t+F in the SDC (sim) frame at t: [S, F, 2], mask [S, F]."""
-    traj, log, sdc = state.sim_trajectory, state.log_trajectory, state.sdc_index
+    """The episode's own SDC positions at t+1..t+F in the SDC frame at t: [S, F, 2], mask [S, F].
+
+    The PHNN's targets: the motion that actually followed (the simulated
+    trajectory of a finished rollout), not the WOMD log — for expert episodes
+    the two agree to the expert's drift (~0.2 m), but an exploration episode
+    can be tens of metres off its log, and its own motion is what its actions
+    produced."""
+    traj, sdc = state.sim_trajectory, state.sdc_index
+    log = traj
     num_steps = log.x.shape[-1]
 
     def one(t):

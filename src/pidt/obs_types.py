@@ -98,7 +98,7 @@ class Window:
     reward: jnp.ndarray  # [B, C] float32 r_t
     timestep: jnp.ndarray  # [B, C] int32, 0..79 index of the control step
     mask: jnp.ndarray  # [B, C] bool: real steps (windows near an episode start are left-padded)
-    # PHNN targets: the logged SDC positions at t+1 .. t+F in the SDC frame at t
+    # PHNN targets: the episode's own SDC positions at t+1 .. t+F in the SDC frame at t
     # (F = the PHNN horizon), invalid past the end of the log.
     future_xy: jnp.ndarray  # [B, C, F, 2] float32
     future_mask: jnp.ndarray  # [B, C, F] bool

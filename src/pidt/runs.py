@@ -31,6 +31,18 @@ def file_hash(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
+def data_fingerprint(directory: Path) -> str:
+    """The manifest's hash plus each shard's name, size and modification time
+    (hashing multi-GB shards on every start would be slow; a rewrite by the
+    rollout stage changes their mtime)."""
+    directory = Path(directory)
+    h = hashlib.sha256(file_hash(directory / "manifest.json").encode())
+    for p in sorted(directory.glob("*.array_record")):
+        st = p.stat()
+        h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns}".encode())
+    return h.hexdigest()[:16]
+
+
 def prepare_run_dir(run_dir: Path, fingerprint: dict) -> bool:
     """Makes `run_dir` ready; returns True if it holds a resumable run."""
     run_dir = Path(run_dir)
@@ -46,12 +58,13 @@ def prepare_run_dir(run_dir: Path, fingerprint: dict) -> bool:
     return False
 
 
-def expert_loader(params, seed: int, batch_size: int | None = None, workers: int = 0):
+def expert_loader(params, seed: int, batch_size: int | None = None, workers: int = 0,
+                  expert_dir: Path = EXPERT_DIR):
     from pidt.data import EpisodeSource, WindowLoader, window_dataset
 
-    paths = sorted(EXPERT_DIR.glob("*.array_record"))
+    paths = sorted(Path(expert_dir).glob("*.array_record"))
     if not paths:
-        raise SystemExit(f"{EXPERT_DIR}: no episode shards (run stages/rollout.py first)")
+        raise SystemExit(f"{expert_dir}: no episode shards (run stages/rollout.py first)")
     ds = window_dataset(EpisodeSource(paths), batch_size=batch_size or params.train.batch_size, seed=seed,
                         context=params.model.context, horizon=params.model.phnn.horizon)
     return WindowLoader(ds, workers=workers)
@@ -65,7 +78,7 @@ def train_stage_one(params, variant: str, seed: int, run_dir: Path, live_dir: Pa
 
     p = with_seed(params, seed, variant=variant, phnn=False)
     fingerprint = {"model": p.model.as_dict(), "train": p.train.as_dict(), "obs": p.obs.as_dict(),
-                   "seed": seed, "data": file_hash(EXPERT_DIR / "manifest.json")}
+                   "seed": seed, "data": data_fingerprint(EXPERT_DIR)}
     resumed = prepare_run_dir(run_dir, fingerprint)
     loader = expert_loader(p, seed)
     try:

@@ -227,7 +227,8 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
       LR schedule always spans train.steps, so the online loop can call fit
       repeatedly with growing until_step on the same checkpoint_dir.
     init_from: a checkpoint dir whose latest parameters initialise a fresh run
-      (stage two from stage one); ignored when checkpoint_dir has a checkpoint.
+      (stage two from stage one), or a PolicyNet whose weights do; ignored
+      when checkpoint_dir has a checkpoint.
     live: a dvclive.Live (metrics logged as train/<name> every log_every).
     on_metrics(step, metrics): called every log_every steps with floats.
     Raises NonFiniteLossError on a NaN/inf loss; the step's state is not saved.
@@ -252,6 +253,10 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
         if saved_meta.get("model") != meta["model"]:
             raise ValueError(f"{checkpoint_dir}: checkpoint step {resumed_from} was trained with "
                              f"another model section; use a fresh checkpoint_dir")
+    elif isinstance(init_from, PolicyNet):
+        # Initial weights given as a network of this architecture (stage two:
+        # stage one's DT plus a fresh PHNN); optimiser state starts fresh.
+        state = dict(state, params=nnx.to_pure_dict(nnx.split(init_from)[1]))
     elif init_from is not None:
         src = checkpoint_manager(init_from, tcfg.keep_checkpoints)
         if src.latest_step() is None:

@@ -1,0 +1,285 @@
+"""Stage two: online imitative RL (the paper's Algorithm 1) with hybrid
+experience sampling and joint DT + PHNN training.
+
+The loop runs over rounds of `rollout.batch_size` scenarios (the training
+scenarios, shuffled by the seed and cycled) until `adapt.num_scenarios`:
+
+1. every scenario's expert episode (stage `rollout`) goes into D_trans;
+2. from half of num_scenarios on (with adapt.oirl), the current policy also
+   drives each scenario in closed loop (others log playback, conditioned on
+   adapt.explore_target_return) and that episode goes into D_trans too;
+3. when D_trans holds A = adapt.buffer_transitions transitions, hindsight
+   return relabeling moves its episodes into D_traj (FIFO) and clears it;
+   with HES, priorities of D_traj's windows (a sample of them, plus the
+   current buffer members) are recomputed by the current model when
+   adapt.hes.every episodes arrived since the last refresh, and offered to
+   D_single (by the largest single-step action loss) and D_overall (by the
+   summed loss); then adapt.iterations training steps run on batches that
+   mix uniform D_traj windows with adapt.hes.ratio of HES windows, with
+   ShuffleObstacleOrder applied.
+
+With adapt.phnn the network carries the PHNN, trained jointly (loss in
+pidt.train) and refining the applied action.  Resume: after every round the
+loop state (buffers, counters, uids) is written atomically to state.json and
+the model is checkpointed at the matching training step; a rerun continues
+from there with the same batches, so it ends where an uninterrupted run does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from pidt import buffers, episodes, expert, runs
+from pidt.data.loader import ShuffleObstacleOrder, make_window, to_window
+from pidt.io import atomic_write, write_json
+from pidt.womd.reader import stack_scenarios
+
+STEPS = 80
+
+
+@dataclasses.dataclass
+class LoopState:
+    round: int = 0
+    next_uid: int = 0
+    train_step: int = 0
+    since_refresh: int = 0
+    episodes: dict = dataclasses.field(default_factory=dict)  # uid -> {"origin", "source"}
+    trans: dict = dataclasses.field(default_factory=dict)
+    traj: dict = dataclasses.field(default_factory=dict)
+    single: dict = dataclasses.field(default_factory=dict)
+    overall: dict = dataclasses.field(default_factory=dict)
+    history: list = dataclasses.field(default_factory=list)
+
+
+def stage_two_params(params, seed: int):
+    a = params.adapt
+    p = runs.with_seed(params, seed, variant="dt", phnn=a.phnn)
+    fills = count_fills(params)
+    train = dataclasses.replace(p.train, lr=a.lr, warmup_steps=a.warmup_steps,
+                                steps=max(1, fills * a.iterations),
+                                phnn_weight=p.train.phnn_weight if a.phnn else 0.0)
+    return dataclasses.replace(p, train=train)
+
+
+def rounds(params) -> list[tuple[int, int]]:
+    b, n = params.rollout.batch_size, params.adapt.num_scenarios
+    return [(s, min(s + b, n)) for s in range(0, n, b)]
+
+
+def explores(params, first_scenario: int) -> bool:
+    return params.adapt.oirl and first_scenario >= params.adapt.num_scenarios // 2
+
+
+def count_fills(params) -> int:
+    steps, fills = 0, 0
+    for start, end in rounds(params):
+        steps += (end - start) * STEPS * (2 if explores(params, start) else 1)
+        if steps >= params.adapt.buffer_transitions:
+            fills, steps = fills + 1, 0
+    return fills
+
+
+class EpisodeStore:
+    """uid -> episode (flat arrays); expert episodes come from the expert
+    shards, policy episodes are written to run_dir/episodes/ as records."""
+
+    def __init__(self, expert_source, run_dir: Path):
+        self.expert = expert_source
+        self.dir = Path(run_dir) / "episodes"
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.cache: dict[int, dict] = {}
+
+    def put_policy(self, uid: int, ep: dict, scenario_id: str) -> None:
+        blob = episodes.encode_episode(ep, scenario_id, "policy")
+        with atomic_write(self.dir / f"{uid:07d}.rec", "wb") as f:
+            f.write(blob)
+        self.cache[uid] = buffers.relabel(episodes.decode_episode(blob)[0])
+
+    def get(self, uid: int, info: dict) -> dict:
+        if uid not in self.cache:
+            if info["origin"] == "expert":
+                self.cache[uid] = buffers.relabel(self.expert[info["source"]])
+            else:
+                blob = (self.dir / f"{uid:07d}.rec").read_bytes()
+                self.cache[uid] = buffers.relabel(episodes.decode_episode(blob, f"{self.dir}/{uid:07d}.rec")[0])
+        return self.cache[uid]
+
+    def forget(self, uids) -> None:
+        for u in uids:
+            self.cache.pop(u, None)
+
+
+def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: Path,
+              scenario_dir: Path = Path("data/scenarios/train"), expert_dir: Path = runs.EXPERT_DIR,
+              stop_after_round: int | None = None) -> LoopState:
+    """Runs (or resumes) stage two for one seed.  `stop_after_round` ends the
+    run early, as an interruption would (tests)."""
+    import jax
+    import jax.numpy as jnp
+    from dvclive import Live
+    from flax import nnx
+
+    from pidt import closed_loop
+    from pidt.data import EpisodeSource
+    from pidt.scenario_store import read_scenario_dir
+    from pidt.train import build_model, fit, restore_model
+
+    a = params.adapt
+    p = stage_two_params(params, seed)
+    p_one = runs.with_seed(params, seed, variant="dt", phnn=False)
+    fingerprint = {"adapt": a.as_dict(), "model": p.model.as_dict(), "train": p.train.as_dict(),
+                   "policy": p.policy.as_dict(), "seed": seed, "obs": p.obs.as_dict(),
+                   "rollout": p.rollout.as_dict(),
+                   "data": runs.data_fingerprint(expert_dir),
+                   "stage_one": sorted(x.name for x in (Path(stage_one_dir) / "checkpoints").iterdir())}
+    resumed = runs.prepare_run_dir(run_dir, fingerprint)
+    ckpt = Path(run_dir) / "checkpoints"
+    state_path = Path(run_dir) / "state.json"
+    st = LoopState(**json.loads(state_path.read_text())) if resumed and state_path.exists() else LoopState()
+    _drop_checkpoints_after(ckpt, st.train_step)
+
+    manifest = json.loads((Path(expert_dir) / "manifest.json").read_text())
+    expert_src = EpisodeSource(sorted(Path(expert_dir).glob("*.array_record")))
+    scenarios = {s.scenario_id: s for s in read_scenario_dir(scenario_dir)}
+    ids = manifest["scenario_ids"]
+    order = np.random.default_rng(seed).permutation(len(ids))
+    store = EpisodeStore(expert_src, run_dir)
+
+    trans, traj = buffers.TransitionBuffer(a.buffer_transitions), buffers.TrajectoryBuffer(a.traj_capacity)
+    single, overall = buffers.PriorityBuffer(a.hes.capacity), buffers.PriorityBuffer(a.hes.capacity)
+    for buf, s in ((trans, st.trans), (traj, st.traj), (single, st.single), (overall, st.overall)):
+        if s:
+            buf.load(s)
+    info = {int(k): v for k, v in st.episodes.items()}
+
+    # The current network: stage two's latest checkpoint, or stage one's DT
+    # (plus a freshly initialised PHNN when adapt.phnn).
+    if st.train_step > 0:
+        net = restore_model(ckpt, p, step=st.train_step)
+    else:
+        net = build_model(p)
+        net.dt = restore_model(Path(stage_one_dir) / "checkpoints", p_one).dt
+    init_net = net
+    builder, _ = closed_loop.dt_policy(net, p, target_return=a.explore_target_return)
+    context, horizon = p.model.context, p.model.phnn.horizon
+    shuffle = ShuffleObstacleOrder()
+
+    def windows(keys, rng=None):
+        items = [make_window(store.get(int(u), info[int(u)]), int(e), context, horizon) for u, e in keys]
+        if rng is not None:
+            items = [shuffle.random_map(w, rng) for w in items]
+        return to_window({k: np.stack([w[k] for w in items]) for k in items[0]})
+
+    @jax.jit
+    def step_losses(weights, win):
+        m = nnx.merge(builder.graphdef, weights)
+        pred = m.dt(win.obs, win.rtg, win.action, win.timestep, win.mask)
+        bounds = m.dt.cfg.action_bounds
+        return (((pred - jnp.clip(win.action, -bounds, bounds)) / bounds) ** 2).mean(-1)
+
+    def refresh_priorities(weights, rng):
+        pool = traj.sample_windows(rng, min(4 * a.hes.capacity, len(traj.uids) * STEPS), STEPS)
+        for buf in (single, overall):
+            if len(buf):
+                pool = np.concatenate([pool, buf.keys])
+        pool = np.unique(pool, axis=0)
+        la, lma = [], []
+        for i in range(0, len(pool), 256):
+            chunk = pool[i:i + 256]
+            pad = np.concatenate([chunk, np.repeat(chunk[-1:], 256 - len(chunk), 0)])
+            win = windows(pad)
+            l = np.asarray(step_losses(weights, win))[: len(chunk)]
+            s_, o_ = buffers.window_priorities(l, np.asarray(win.mask)[: len(chunk)])
+            la.append(s_), lma.append(o_)
+        single.offer(pool, np.concatenate(la))
+        overall.offer(pool, np.concatenate(lma))
+
+    def get_batch_factory(snapshot_seed: int):
+        b = p.train.batch_size
+
+        def get_batch(k: int):
+            rng = np.random.default_rng([seed, snapshot_seed, k])
+            n_hes = int(round(a.hes.ratio * b)) if a.hes.enabled and len(single) and len(overall) else 0
+            n_one = n_hes // 2
+            keys = [traj.sample_windows(rng, b - n_hes, STEPS)]
+            if n_hes:
+                keys += [single.sample(rng, n_one), overall.sample(rng, n_hes - n_one)]
+            return windows(np.concatenate(keys), rng)
+
+        return get_batch
+
+    with Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, resume=resumed) as live:
+        for r, (start, end) in enumerate(rounds(params)):
+            if r < st.round:
+                continue
+            weights = nnx.to_pure_dict(nnx.split(net)[1])
+            batch_ids = [ids[order[n % len(ids)]] for n in range(start, end)]
+            new_uids, round_log = [], {}
+            for sid in batch_ids:
+                uid = st.next_uid
+                st.next_uid += 1
+                info[uid] = {"origin": "expert", "source": ids.index(sid), "scenario_id": sid}
+                new_uids.append(uid)
+            if explores(params, start):
+                size = params.rollout.batch_size
+                parsed = [scenarios[sid] for sid in batch_ids]
+                padded = parsed + [parsed[-1]] * (size - len(parsed))
+                out = expert.expert_episodes(stack_scenarios([x.scenario for x in padded]), p, builder, weights,
+                                             others="playback")
+                for x, ep in zip(parsed, episodes.split_batch(out, len(parsed))):
+                    uid = st.next_uid
+                    st.next_uid += 1
+                    info[uid] = {"origin": "policy", "scenario_id": x.scenario_id}
+                    store.put_policy(uid, ep, x.scenario_id)
+                    new_uids.append(uid)
+                n = len(parsed)
+                round_log = {
+                    "explore/return": float(out["reward"][:n].sum(1).mean()),
+                    "explore/offroad_rate": float((out["metric.offroad"][:n, 1:] > 0).mean()),
+                    "explore/overlap_rate": float((out["metric.overlap"][:n, 1:] > 0).mean()),
+                    "explore/log_divergence": float(out["metric.log_divergence"][:n, 1:].mean()),
+                }
+            for uid in new_uids:
+                trans.add(uid, STEPS)
+            st.since_refresh += len(new_uids)
+            if trans.full:
+                moved = trans.drain()
+                evicted = traj.extend(moved)
+                for buf in (single, overall):
+                    buf.drop_episodes(evicted)
+                store.forget(evicted)
+                if a.hes.enabled and st.since_refresh >= a.hes.every:
+                    refresh_priorities(weights, np.random.default_rng([seed, r, 7]))
+                    st.since_refresh = 0
+                result = fit(p, get_batch_factory(r), ckpt, until_step=st.train_step + a.iterations,
+                             init_from=init_net if st.train_step == 0 else None)
+                net = result.net
+                st.train_step += a.iterations
+                round_log.update({f"train/{k}": v for k, v in result.metrics.items()})
+            round_log["buffers/d_traj_episodes"] = len(traj.uids)
+            round_log["buffers/hes_single"] = len(single)
+            for k, v in round_log.items():
+                live.log_metric(k, v)
+            live.next_step()
+            st.round = r + 1
+            st.history.append({"round": r, **round_log})
+            st.episodes = {str(k): v for k, v in info.items()}
+            st.trans, st.traj, st.single, st.overall = trans.state(), traj.state(), single.state(), overall.state()
+            write_json(state_path, dataclasses.asdict(st))
+            if stop_after_round is not None and r + 1 >= stop_after_round:
+                break
+    return st
+
+
+def _drop_checkpoints_after(ckpt: Path, step: int) -> None:
+    """Checkpoints past the saved loop state belong to a round that did not
+    finish; the resumed round retrains them from the same batches."""
+    if ckpt.exists():
+        for d in ckpt.iterdir():
+            if d.name.isdigit() and int(d.name) > step:
+                shutil.rmtree(d)
