@@ -50,3 +50,80 @@ stages:
       - rollout
     outs:
       - data/expert
+
+  train_dt:
+    cmd: python stages/train_dt.py
+    deps:
+      - stages/train_dt.py
+      - src/pidt/runs.py
+      - src/pidt/train.py
+      - src/pidt/models
+      - src/pidt/data
+      - data/expert
+    params:
+      - seed
+      - model
+      - train
+      - obs
+      - evaluate.seeds
+    outs:
+      # Kept between runs so an interrupted stage resumes from its last
+      # checkpoint (a run whose params or data changed starts over: run.json).
+      - models/stage_one:
+          persist: true
+    plots:
+      - metrics/train_dt:
+          cache: false
+
+  adapt:
+    cmd: python stages/adapt.py
+    deps:
+      - stages/adapt.py
+      - src/pidt/adapt.py
+      - src/pidt/buffers.py
+      - src/pidt/closed_loop.py
+      - src/pidt/policy.py
+      - src/pidt/train.py
+      - src/pidt/models
+      - data/scenarios
+      - data/expert
+      - models/stage_one
+    params:
+      - adapt
+      - model
+      - train
+      - obs
+      - policy
+      - reward
+      - rollout
+      - evaluate.seeds
+    outs:
+      - models/stage_two:
+          persist: true
+    plots:
+      - metrics/adapt:
+          cache: false
+
+  evaluate:
+    cmd: python stages/evaluate.py
+    deps:
+      - stages/evaluate.py
+      - src/pidt/evaluate.py
+      - src/pidt/pipeline_eval.py
+      - src/pidt/report.py
+      - src/pidt/viz.py
+      - src/pidt/sim
+      - data/scenarios
+      - models/stage_one
+      - models/stage_two
+    params:
+      - evaluate
+      - policy
+      - sim
+    metrics:
+      - metrics/eval_idm.json:
+          cache: false
+      - metrics/eval_playback.json:
+          cache: false
+    outs:
+      - reports

@@ -1,0 +1,98 @@
+"""The evaluate stage's work: load every policy, run it closed loop against
+IDM and playback agents, aggregate over seeds, write metrics and reports."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import numpy as np
+
+from pidt import evaluate as E
+from pidt import report, runs
+from pidt.io import atomic_dir, atomic_write, write_json
+from pidt.scenario_store import read_scenario_dir
+
+OTHERS = ("idm", "playback")
+
+
+def policies(params, models: Path):
+    """(name, label, [(seed, builder, weights)]) for every policy of the run."""
+    from pidt import adapt, closed_loop
+    from pidt.train import restore_model
+
+    out = [("log_expert", "Log expert (bicycle inverse)", [(None, E.log_expert, None)]),
+           ("constant_velocity", "Constant velocity", [(None, E.constant_velocity, None)])]
+    for name, label, variant in (("bc", "BC (no return-to-go)", "bc"), ("dt", "DT (stage one)", "dt")):
+        seeds = []
+        for seed in params.evaluate.seeds:
+            p = runs.with_seed(params, seed, variant=variant, phnn=False)
+            net = restore_model(models / "stage_one" / variant / f"seed-{seed}" / "checkpoints", p)
+            seeds.append((seed, *closed_loop.dt_policy(net, p)))
+        out.append((name, label, seeds))
+    seeds = []
+    for seed in params.evaluate.seeds:
+        p = adapt.stage_two_params(params, seed)
+        net = restore_model(models / "stage_two" / f"seed-{seed}" / "checkpoints", p)
+        seeds.append((seed, *closed_loop.dt_policy(net, p)))
+    out.append(("pidt", report.ablation_name(params.adapt), seeds))
+    return out
+
+
+def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, reports_dir: Path) -> dict:
+    from tqdm import tqdm
+
+    parsed = list(read_scenario_dir(scenario_dir))
+    ids = [p.scenario_id for p in parsed]
+    pols = policies(params, models)
+    results = {o: {} for o in OTHERS}
+    rows, labels, worst_source = [], {}, None
+    bar = tqdm(total=sum(len(s) for _, _, s in pols) * len(OTHERS), desc="evaluate", unit="run", disable=None)
+    for name, label, seeds in pols:
+        labels[name] = label
+        for others in OTHERS:
+            per_seed = []
+            for seed, builder, weights in seeds:
+                keep = name == "pidt" and others == "idm" and seed == seeds[0][0]
+                res = E.evaluate_scenarios(builder, weights, parsed, others=others,
+                                           batch_size=params.evaluate.batch_size, keep_paths=keep)
+                if keep:
+                    worst_source = res
+                per_seed.append(E.aggregate(res))
+                for i, sid in enumerate(ids):
+                    rows.append({"policy": name, "seed": "" if seed is None else seed, "others": others,
+                                 "scenario_id": sid, **{k: float(res[k][i]) for k in E.SCENARIO_KEYS}})
+                bar.update()
+            results[others][name] = E.mean_std(per_seed)
+    bar.close()
+
+    metrics_dir.mkdir(parents=True, exist_ok=True)
+    for others in OTHERS:
+        write_json(metrics_dir / f"eval_{others}.json", results[others])
+    with atomic_dir(reports_dir) as tmp:
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+        (tmp / "per_scenario.csv").write_text(buf.getvalue())
+        note = f"Scenarios from {scenario_dir} (data.womd.validation = {params.data.womd.validation})."
+        (tmp / "benchmark.md").write_text(report.render(results, labels, params.adapt, len(parsed),
+                                                        params.evaluate.seeds, note))
+        if params.evaluate.worst_n and worst_source is not None:
+            save_worst_scenarios(tmp / "worst", parsed, worst_source, params.evaluate.worst_n)
+    return results
+
+
+def save_worst_scenarios(out_dir: Path, parsed, res: dict, n: int) -> None:
+    from pidt import viz
+
+    # Worst first: failures, then the largest ADE.
+    score = res["failure"] * 1e6 + np.nan_to_num(res["ade"])
+    steps = np.arange(10, 10 + res["sdc_xy"].shape[1])
+
+    def scene(i):
+        return {"scenario": parsed[i].scenario, "sim_xy": res["sdc_xy"][i], "overlap": res["overlap_steps"][i] > 0,
+                "offroad": res["offroad_steps"][i] > 0, "steps": steps}
+
+    viz.save_worst(out_dir, score, scene, n=n, names=[p.scenario_id for p in parsed])

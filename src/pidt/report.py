@@ -1,0 +1,98 @@
+"""reports/benchmark.md: this run's numbers in the layout of the paper's
+Tables I-III, the paper's numbers beside them."""
+
+from __future__ import annotations
+
+# Paper numbers (mean, std): off-road %, collision %, kinematic infeasibility %, ADE m, route progress %.
+PAPER_TABLE2 = {  # vs IDM agents
+    "BC (bicycle)": ((13.59, 12.71), (11.20, 5.34), (0.00, 0.00), (3.60, 1.11), (137.11, 33.78)),
+    "DT": ((6.21, 0.35), (3.62, 0.18), (0.00, 0.00), (8.32, 0.68), (116.78, 7.43)),
+    "OnlineDT": ((3.92, 0.25), (3.05, 0.14), (0.00, 0.00), (7.78, 0.60), (95.96, 9.29)),
+    "PiDT": ((2.98, 0.23), (1.86, 0.08), (0.00, 0.00), (6.99, 0.69), (102.41, 4.66)),
+}
+PAPER_TABLE1 = {  # ablation: off-road %, collision %, ADE m
+    "PiDT (DT, stage one)": ((6.21, 0.35), (3.62, 0.18), (8.32, 0.68)),
+    "PiDT + OIRL": ((4.32, 0.27), (3.21, 0.17), (8.17, 0.72)),
+    "PiDT + OIRL + HES": ((3.52, 0.26), (2.69, 0.10), (7.14, 0.63)),
+    "PiDT + OIRL + HES + PHNN": ((2.98, 0.23), (1.86, 0.08), (6.99, 0.69)),
+}
+PAPER_TABLE3 = {"BC": ((4.35, 0.27), (99.00, 0.39)), "PiDT": ((3.17, 0.22), (104.63, 2.63))}
+# Our policy names -> the paper's row they correspond to.
+PAPER_NAME = {"bc": "BC (bicycle)", "dt": "DT", "onlinedt": "OnlineDT", "pidt": "PiDT"}
+
+TABLE2_KEYS = ("offroad", "collision", "kinematic_infeasibility", "ade", "route_progress")
+
+
+def ablation_name(adapt) -> str:
+    parts = ["PiDT"]
+    if adapt.oirl:
+        parts.append("OIRL")
+    if adapt.hes.enabled:
+        parts.append("HES")
+    if adapt.phnn:
+        parts.append("PHNN")
+    return " + ".join(parts) if len(parts) > 1 else "PiDT (stage two, expert data only)"
+
+
+def _ms(v) -> str:
+    if isinstance(v, dict):
+        return f"{v['mean']:.2f} ± {v['std']:.2f}"
+    if v is None:
+        return "—"
+    return f"{v[0]:.2f} ± {v[1]:.2f}"
+
+
+def render(results: dict, labels: dict, adapt, num_scenarios: int, seeds, data_note: str) -> str:
+    """results[others][policy][metric] = {"mean", "std"}; labels[policy] = display name."""
+    idm, playback = results["idm"], results["playback"]
+    lines = [
+        "# Closed-loop benchmark",
+        "",
+        f"This run: {num_scenarios} validation scenarios, 80 steps, no early termination; learned "
+        f"policies trained with seeds {list(seeds)} (mean ± std over seeds). {data_note}",
+        "Rates are the share of scenarios with at least one event (%). Paper numbers are on the "
+        "whole WOMD v1.2 validation split; numbers from a different dataset or a CPU-sized model "
+        "are not comparable in value, only in layout.",
+        "",
+        "## Table I — ablation (vs IDM agents)",
+        "",
+        "| Agent | Off-road % | Collision % | ADE (m) | paper off-road % | paper collision % | paper ADE (m) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    this_row = ablation_name(adapt)
+    for row, paper in PAPER_TABLE1.items():
+        policy = "dt" if row.startswith("PiDT (DT") else ("pidt" if row == this_row else None)
+        ours = idm.get(policy) if policy else None
+        cells = [_ms(ours[k]) if ours else "run `dvc exp run -S ...` (see README)" if not policy else "—"
+                 for k in ("offroad", "collision", "ade")]
+        if not ours:
+            cells = ["not in this run"] + ["", ""]
+        lines.append(f"| {row} | " + " | ".join(cells) + " | " + " | ".join(_ms(x) for x in paper) + " |")
+    lines += [
+        "",
+        f"This run's stage-two switches: **{this_row}** (adapt.oirl={adapt.oirl}, "
+        f"adapt.hes.enabled={adapt.hes.enabled}, adapt.phnn={adapt.phnn}). The other rows are "
+        "experiments: see the README's ablation commands.",
+        "",
+        "## Table II — vs IDM agents",
+        "",
+        "| Agent | Off-road % | Collision % | Kin. infeasibility % | ADE (m) | Route progress % | paper (off-road / collision / KI / ADE / progress) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for policy, res in idm.items():
+        paper = PAPER_TABLE2.get(PAPER_NAME.get(policy, ""))
+        ptxt = " / ".join(f"{m:.2f}" for m, _ in paper) if paper else "—"
+        lines.append(f"| {labels[policy]} | " + " | ".join(_ms(res[k]) for k in TABLE2_KEYS) + f" | {ptxt} |")
+    lines += [
+        "",
+        "## Table III — vs log-playback agents",
+        "",
+        "| Agent | Failure % | Route progress % | paper failure % | paper route progress % |",
+        "|---|---|---|---|---|",
+    ]
+    for policy, res in playback.items():
+        paper = PAPER_TABLE3.get({"bc": "BC", "pidt": "PiDT"}.get(policy, ""))
+        pf, pr = (_ms(paper[0]), _ms(paper[1])) if paper else ("—", "—")
+        lines.append(f"| {labels[policy]} | {_ms(res['failure'])} | {_ms(res['route_progress'])} | {pf} | {pr} |")
+    lines.append("")
+    return "\n".join(lines)
