@@ -92,7 +92,7 @@ model:                     # Decision Transformer + PHNN (docs/model.md)
     mass: 1.0              # kg; cancels out of the motion (sets the energy unit)
 
 train:                     # AdamW, linear warmup + cosine decay (paper gives none)
-  steps: 600
+  steps: 300
   batch_size: 32           # windows per step, global over all devices
   lr: 0.0003
   end_lr_ratio: 0.1        # final lr = end_lr_ratio * lr

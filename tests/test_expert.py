@@ -97,3 +97,18 @@ def test_one_vs_all_overlap_is_a_row_of_pairwise():
     for i in range(n):
         np.testing.assert_array_equal(np.asarray(geometry.one_vs_all_overlap(corners, jnp.asarray(yaw, jnp.float32), i)),
                                       full[i])
+
+
+def test_delta_dynamics_follows_the_log_exactly(official_scenario):
+    """rollout.dynamics=delta: the SDC replays its log; labels are the bicycle inverse."""
+    import dataclasses
+
+    p = Params()
+    p = dataclasses.replace(p, rollout=dataclasses.replace(p.rollout, dynamics="delta"))
+    out = expert.expert_episodes(stack_scenarios([official_scenario.scenario]), p)
+    log = official_scenario.scenario.log_trajectory
+    sdc = int(np.argmax(official_scenario.scenario.object_metadata.is_sdc))
+    ok = out["sdc_valid"][0]
+    np.testing.assert_allclose(out["sdc_xy"][0][ok, 0], log.x[sdc, 10:][ok], atol=1e-3)
+    assert out["metric.log_divergence"][0][ok].max() < 1e-3
+    assert out["action_valid"][0].any() and np.isfinite(out["action"][0]).all()

@@ -290,7 +290,7 @@ class Model(Section):
 class Train(Section):
     # The paper gives no optimiser settings; AdamW with nanoGPT-like betas,
     # linear warmup then cosine decay to end_lr_ratio * lr.
-    steps: int = param(600, min=1)
+    steps: int = param(300, min=1)  # loss plateaus by ~300 on the embedded data
     batch_size: int = param(32, min=1)  # windows per step (global, over all devices)
     lr: float = param(3e-4, gt=0.0)
     end_lr_ratio: float = param(0.1, min=0.0, max=1.0)
