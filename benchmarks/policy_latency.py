@@ -30,9 +30,14 @@ def main():
     net = PolicyNet(preset(args.config, dropout=0.0), PhnnConfig(), obs_cfg, rngs=nnx.Rngs(0))
     graphdef, params = nnx.split(net)
 
+    # As a deployed controller would: the per-layer weight buffers are prepared
+    # once, outside the control loop (DecisionTransformer docs: layer_weights).
+    layers = net.dt.blocks.layer_weights()
+
     @jax.jit
-    def step(params, cache, obs, rtg, t, prev):
-        applied, _, cache = control_step(nnx.merge(graphdef, params), cache, obs, rtg, t, prev)
+    def step(params, layers, cache, obs, rtg, t, prev):
+        applied, _, cache = control_step(nnx.merge(graphdef, params), cache, obs, rtg, t, prev,
+                                         layers=layers)
         return applied, cache
 
     rng = np.random.default_rng(0)
@@ -42,7 +47,7 @@ def main():
     times = []
     for i in range(args.iters + 20):  # the first 20 warm up (compile, fill the window)
         t0 = time.perf_counter()
-        prev, cache = step(params, cache, obs[i % 8], jnp.full((1,), 80.0 - i % 80),
+        prev, cache = step(params, layers, cache, obs[i % 8], jnp.full((1,), 80.0 - i % 80),
                            jnp.full((1,), i % 80, jnp.int32), prev)
         prev.block_until_ready()
         times.append((time.perf_counter() - t0) * 1e3)

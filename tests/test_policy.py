@@ -81,3 +81,28 @@ def test_phnn_refined_policy_runs_inside_a_jitted_rollout():
     # (through the bicycle inverse), and the SDC follows it.
     assert np.all(np.isfinite(np.asarray(out.action)))
     assert np.all(np.abs(np.asarray(out.action[:, 0])) <= np.float32([6.0, 0.3]))
+
+
+def test_split_layer_weights_give_the_same_step():
+    """control_step with prepared per-layer weights (the fast inference path) == stacked."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from flax import nnx
+
+    from pidt.models import PolicyNet, preset
+    from pidt.models.phnn import PhnnConfig
+    from pidt.models.synthetic import random_observation
+    from pidt.obs_types import ObsConfig
+    from pidt.policy import control_step
+
+    cfg = ObsConfig(history=2, num_objects=2, num_polylines=2, points_per_polyline=3, num_lights=2)
+    net = PolicyNet(preset("tiny", dropout=0.0, width=16, blocks=2, heads=2, point_width=8), PhnnConfig(hidden=8),
+                    cfg, rngs=nnx.Rngs(0))
+    cache = net.dt.init_cache(1)
+    obs = jax.tree.map(jnp.asarray, random_observation(cfg, (1,), np.random.default_rng(0)))
+    args = (cache, obs, jnp.full((1,), 10.0), jnp.zeros((1,), jnp.int32), jnp.zeros((1, 2)))
+    a, _, c1 = control_step(net, *args)
+    b, _, c2 = control_step(net, *args, layers=net.dt.blocks.layer_weights())
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    np.testing.assert_allclose(c1.k, c2.k, atol=1e-6)

@@ -49,9 +49,10 @@ class PolicyCarry:
 
 
 def control_step(net: PolicyNet, cache: KVCache, obs: Observation, rtg, timestep, prev_action,
-                 refine: bool = True, dynamics: BicycleModel = BicycleModel()):
-    """One batched control step: (applied action [B, 2], DT action [B, 2], cache)."""
-    action, cache = net.dt.step(cache, obs, rtg, timestep, prev_action)
+                 refine: bool = True, dynamics: BicycleModel = BicycleModel(), layers=None):
+    """One batched control step: (applied action [B, 2], DT action [B, 2], cache).
+    layers: optional `net.dt.blocks.layer_weights()`, prepared once (faster)."""
+    action, cache = net.dt.step(cache, obs, rtg, timestep, prev_action, layers=layers)
     applied = action
     if refine and net.phnn is not None:
         speed = obs.sdc[..., -1, 3]

@@ -137,15 +137,26 @@ class Blocks(nnx.Module):
         self.fc_out = nnx.Param(init_out(key(), (n, m, d)))
         self.fc_out_bias = nnx.Param(jnp.zeros((n, d)))
 
-    def __call__(self, x, past_k, past_v, allowed, rate: float = 0.0, key=None):
+    NAMES = ("ln1_scale", "ln1_bias", "qkv", "qkv_bias", "proj", "proj_bias",
+             "ln2_scale", "ln2_bias", "fc", "fc_bias", "fc_out", "fc_out_bias")
+
+    def layer_weights(self) -> tuple:
+        """The weights as one dict per layer (separate arrays).  For inference:
+        computed once outside jit and passed to __call__ as `layers`, the
+        per-step matmuls read each layer's own buffer, where slicing the
+        stacked weights inside the scan copies them every call (measured: the
+        `small` blocks' step 11.9 ms stacked vs ~4 ms split, batch 1 CPU)."""
+        return tuple({k: getattr(self, k)[...][i] for k in self.NAMES} for i in range(self.qkv.shape[0]))
+
+    def __call__(self, x, past_k, past_v, allowed, rate: float = 0.0, key=None, layers=None):
         """x [B, T, d]; past_k/v [n, B, H, S, hd]; allowed [B, T, S+T] bool.
+        layers: optional `layer_weights()` (inference, no dropout).
 
         Returns the output [B, T, d] and the new tokens' keys and values
         [n, B, H, T, hd] (for the cache)."""
-        names = ("ln1_scale", "ln1_bias", "qkv", "qkv_bias", "proj", "proj_bias",
-                 "ln2_scale", "ln2_bias", "fc", "fc_bias", "fc_out", "fc_out_bias")
-        weights = {k: getattr(self, k)[...] for k in names}
-        n = weights["qkv"].shape[0]
+        names = self.NAMES
+        weights = {k: getattr(self, k)[...] for k in names} if layers is None else None
+        n = weights["qkv"].shape[0] if layers is None else len(layers)
         keys = jax.random.split(key, n) if key is not None else None
         heads = self.heads
 
@@ -170,6 +181,12 @@ class Blocks(nnx.Module):
             h = jax.nn.gelu(h @ w["fc"] + w["fc_bias"]) @ w["fc_out"] + w["fc_out_bias"]
             return x + dropout(h, rate, k_layer, u_mlp), (k, v)
 
+        if layers is not None:
+            ks, vs = [], []
+            for i, w in enumerate(layers):
+                x, (k_i, v_i) = block(x, (w, past_k[i], past_v[i], None))
+                ks.append(k_i), vs.append(v_i)
+            return x, jnp.stack(ks), jnp.stack(vs)
         x, (new_k, new_v) = jax.lax.scan(block, x, (weights, past_k, past_v, keys))
         return x, new_k, new_v
 
@@ -260,7 +277,7 @@ class DecisionTransformer(nnx.Module):
         zi = jnp.zeros((batch,), jnp.int32)
         return KVCache(kv, kv, jnp.zeros((batch, s), jnp.int32), jnp.zeros((batch, s), bool), zi, zi)
 
-    def step(self, cache: KVCache, obs: Observation, rtg, timestep, prev_action):
+    def step(self, cache: KVCache, obs: Observation, rtg, timestep, prev_action, layers=None):
         """One control step: obs leaves [B, ...], rtg [B], timestep [B],
         prev_action [B, 2] (the action applied at the previous step; ignored
         at the first).  Returns (action [B, 2], new cache).
@@ -282,7 +299,7 @@ class DecisionTransformer(nnx.Module):
         causal = jnp.concatenate([jnp.ones((n, self.cache_size), bool),
                                   jnp.tril(jnp.ones((n, n), bool))], axis=1)
         allowed = causal & self._band(new_step, k_step) & k_valid[:, None, :]
-        h, k_new, v_new = self.blocks(x, cache.k, cache.v, allowed)
+        h, k_new, v_new = self.blocks(x, cache.k, cache.v, allowed, layers=layers)
         action = self._head(h[:, -1])
         keep = lambda a, axis: jax.lax.slice_in_dim(a, n, a.shape[axis], axis=axis)
         new_cache = KVCache(
