@@ -127,7 +127,8 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     from pidt import closed_loop
     from pidt.data import EpisodeSource
     from pidt.scenario_store import read_scenario_dir
-    from pidt.train import build_model, fit, restore_model
+    from pidt.models.build import build_model
+    from pidt.train import fit, restore_model
 
     a = params.adapt
     p = stage_two_params(params, seed)
@@ -218,12 +219,13 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
             if r < st.round:
                 continue
             weights = nnx.to_pure_dict(nnx.split(net)[1])
-            batch_ids = [ids[order[n % len(ids)]] for n in range(start, end)]
+            picks = [int(order[n % len(ids)]) for n in range(start, end)]  # expert episode indices
+            batch_ids = [ids[i] for i in picks]
             new_uids, round_log = [], {}
-            for sid in batch_ids:
+            for i in picks:
                 uid = st.next_uid
                 st.next_uid += 1
-                info[uid] = {"origin": "expert", "source": ids.index(sid), "scenario_id": sid}
+                info[uid] = {"origin": "expert", "source": i, "scenario_id": ids[i]}
                 new_uids.append(uid)
             if explores(params, start):
                 size = params.rollout.batch_size
