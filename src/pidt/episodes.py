@@ -12,7 +12,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
-from array_record.python.array_record_module import ArrayRecordReader, ArrayRecordWriter
+from array_record.python.array_record_module import ArrayRecordWriter
 
 from pidt import records
 from pidt.obs_types import Observation
@@ -79,9 +79,5 @@ class ShardWriter:
 
 def iter_episodes(paths: Iterable[Path]) -> Iterator[tuple[dict, dict]]:
     for path in paths:
-        reader = ArrayRecordReader(str(path))
-        try:
-            for i in range(reader.num_records()):
-                yield decode_episode(reader.read([i])[0], f"{path}: record {i}")
-        finally:
-            reader.close()
+        for where, payload in records.iter_shard(path):
+            yield decode_episode(payload, where)

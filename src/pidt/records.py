@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import struct as _struct
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
@@ -85,6 +85,19 @@ def decode(data: bytes, kind: str, version: int, where: str = "record") -> tuple
     if offset != len(data):
         raise RecordLayoutError(f"{where}: {len(data) - offset} trailing bytes")
     return arrays, header["meta"]
+
+
+def iter_shard(path) -> Iterator[tuple[str, bytes]]:
+    """(where, payload) for each record of an array_record shard, in order;
+    `where` ("PATH: record i") is what decode errors name."""
+    from array_record.python.array_record_module import ArrayRecordReader
+
+    reader = ArrayRecordReader(str(path))
+    try:
+        for i in range(reader.num_records()):
+            yield f"{path}: record {i}", reader.read([i])[0]
+    finally:
+        reader.close()
 
 
 def flatten_pytree(tree: Any, prefix: str = "") -> dict[str, np.ndarray]:

@@ -13,7 +13,7 @@ import hashlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from array_record.python.array_record_module import ArrayRecordReader, ArrayRecordWriter
+from array_record.python.array_record_module import ArrayRecordWriter
 
 from pidt import datatypes as dt
 from pidt import records
@@ -58,12 +58,8 @@ def shard_paths(directory: str | Path) -> list[Path]:
 
 
 def read_shard(path: str | Path) -> Iterator[ParsedScenario]:
-    reader = ArrayRecordReader(str(path))
-    try:
-        for i in range(reader.num_records()):
-            yield decode_scenario(reader.read([i])[0], f"{path}: record {i}")
-    finally:
-        reader.close()
+    for where, payload in records.iter_shard(path):
+        yield decode_scenario(payload, where)
 
 
 def read_scenario_dir(directory: str | Path) -> Iterator[ParsedScenario]:
