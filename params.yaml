@@ -61,6 +61,7 @@ model:                     # Decision Transformer + PHNN (docs/model.md)
   context: 10              # steps in the transformer's context (paper: 10)
   max_timestep: 80         # learned timestep embedding for 0..79
   return_scale: 80.0       # the return-to-go enters the model as g / return_scale
+  action_token_dropout: 0.0  # training only: share of a_t tokens hidden (0 = the paper's DT)
   tiny:                    # CPU default
     width: 64
     blocks: 2

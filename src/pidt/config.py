@@ -275,6 +275,9 @@ class Model(Section):
     # Return-to-go enters the model as g / return_scale; 80 = the best
     # possible return (+1 imitation reward on each of the 80 steps).
     return_scale: float = param(80.0, gt=0.0)
+    # Training only: share of action tokens hidden from attention (0 = the
+    # paper's DT). Counters the copycat effect of feeding back a_{t-1}.
+    action_token_dropout: float = param(0.0, min=0.0, lt=1.0)
     tiny: TinyModel = field(default_factory=TinyModel)
     small: SmallModel = field(default_factory=SmallModel)
     large: LargeModel = field(default_factory=LargeModel)

@@ -120,3 +120,28 @@ def test_preset_parameter_counts_match_docs():
         net = nnx.eval_shape(lambda: PolicyNet(preset(name), PhnnConfig(), rngs=nnx.Rngs(0)))
         counts[name] = parameter_counts(net)["total"]
     assert counts == {"tiny": 174_467, "small": 19_521_091, "large": 50_367_683}
+
+
+def test_action_token_dropout_only_in_training():
+    """Hiding action tokens changes training-mode outputs, never evaluation."""
+    import dataclasses
+
+    import jax
+    import numpy as np
+    from flax import nnx
+
+    from pidt.models.dt import DecisionTransformer, preset
+    from pidt.models.synthetic import random_window
+    from pidt.obs_types import ObsConfig
+
+    obs = ObsConfig(history=2, num_objects=2, num_polylines=2, points_per_polyline=3, num_lights=2)
+    base = preset("tiny", width=16, blocks=1, heads=2, point_width=8, dropout=0.0)
+    w = random_window(obs, 2, 4, 2, seed=0)
+    outs = {}
+    for rate in (0.0, 0.9):
+        net = DecisionTransformer(dataclasses.replace(base, action_token_dropout=rate), obs, rngs=nnx.Rngs(0))
+        args = (w.obs, w.rtg, w.action, w.timestep, w.mask)
+        outs[rate] = (np.asarray(net(*args)), np.asarray(net(*args, key=jax.random.key(1))))
+    np.testing.assert_allclose(outs[0.0][0], outs[0.9][0], atol=1e-6)  # evaluation: unchanged
+    np.testing.assert_allclose(outs[0.0][0], outs[0.0][1], atol=1e-6)  # rate 0: key changes nothing
+    assert np.abs(outs[0.9][1] - outs[0.0][1]).max() > 1e-4  # training: action tokens hidden

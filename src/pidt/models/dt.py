@@ -48,6 +48,9 @@ class DTConfig:
     max_timestep: int = 80
     return_scale: float = 80.0
     bc: bool = False  # behaviour-cloning baseline: no return token
+    # Training only: share of action tokens hidden from attention, against the
+    # copycat effect (the model copying a_{t-1}; benchmarks/policy_consistency.py).
+    action_token_dropout: float = 0.0
     max_accel: float = 6.0
     max_steering: float = 0.3
 
@@ -82,7 +85,8 @@ def config_from_params(model, dynamics) -> DTConfig:
     return DTConfig(width=s.width, blocks=s.blocks, heads=s.heads, mlp_ratio=s.mlp_ratio,
                     dropout=s.dropout, point_width=s.point_width, context=model.context,
                     max_timestep=model.max_timestep, return_scale=model.return_scale,
-                    bc=model.variant == "bc", max_accel=dynamics.max_accel,
+                    bc=model.variant == "bc", action_token_dropout=model.action_token_dropout,
+                    max_accel=dynamics.max_accel,
                     max_steering=dynamics.max_steering)
 
 
@@ -256,6 +260,10 @@ class DecisionTransformer(nnx.Module):
         x = dropout(x, cfg.dropout, keys[0])
         step = jnp.repeat(jnp.arange(t), n)
         valid = jnp.repeat(mask, n, axis=1)
+        if key is not None and cfg.action_token_dropout > 0:
+            hide = jax.random.bernoulli(jax.random.fold_in(key, 2), cfg.action_token_dropout, (b, t))
+            is_action = (jnp.arange(t * n) % n) == n - 1  # a_t is the last token of step t
+            valid = valid & ~(is_action[None] & jnp.repeat(hide, n, axis=1))
         causal = jnp.tril(jnp.ones((t * n, t * n), bool))
         allowed = causal & self._band(step, step) & valid[:, None, :]
         hd = cfg.width // cfg.heads
