@@ -19,7 +19,6 @@ import statistics
 import time
 
 import jax
-import numpy as np
 
 from pidt import sim, womd
 

@@ -14,7 +14,6 @@ import json
 import time
 
 import jax
-import numpy as np
 
 from pidt import train
 from pidt.config import Params, from_dict

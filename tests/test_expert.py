@@ -13,7 +13,7 @@ from pidt.config import Params
 from pidt.sim import agents, geometry
 from pidt.sim.rollout import object_metrics_over_time, rollout
 from pidt.sim.state import reset
-from pidt.womd import read_scenarios, stack_scenarios
+from pidt.womd import stack_scenarios
 
 NUM = 8  # one rollout batch of real scenarios
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from pidt import evaluate as E
 from pidt import report, runs
-from pidt.io import atomic_dir, atomic_write, write_json
+from pidt.io import atomic_dir, write_json
 from pidt.scenario_store import read_scenario_dir
 
 OTHERS = ("idm", "playback")

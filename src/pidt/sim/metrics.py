@@ -67,7 +67,7 @@ def nearest_edge(state: SimState, qx, qy, qz):
     searched over every slot, UNSURE_BUDGET at a time.
     """
     e = state.road_edges
-    num_q, num_slots = qx.shape[0], e.x.shape[0]
+    num_q = qx.shape[0]
     num_chunks = e.chunk_x.shape[0]
     k = min(CANDIDATE_CHUNKS, num_chunks)
 
