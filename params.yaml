@@ -131,3 +131,4 @@ evaluate:                  # closed-loop evaluation (Tables II-III)
   seeds: [0, 1, 2]         # training seeds; results are mean +- std over them
   batch_size: 8            # scenarios per jit(vmap) call
   worst_n: 3               # worst scenarios rendered to reports/worst
+  precision: float32       # learned policies' weights: float32 | bfloat16 | int8 (deployed controller)

@@ -43,3 +43,28 @@ def test_aggregate_and_seed_statistics():
     assert agg["collision"] == 50.0 and agg["ade"] == 2.5 and agg["route_progress"] == 100.0
     ms = E.mean_std([{"a": 1.0}, {"a": 3.0}])
     assert ms["a"] == {"mean": 2.0, "std": 1.0}
+
+
+def test_packed_precisions_run_closed_loop(real):
+    """evaluate.precision: the int8 / bfloat16 weights of the deployed controller go
+    through the batched closed loop and drive close to the float32 network (same
+    weights), but not identically (the packing is really in use)."""
+    from pidt import closed_loop
+    from pidt.config import Params, from_dict
+    from pidt.models.build import build_model
+
+    p = from_dict(Params, {
+        "obs": {"history": 3, "num_objects": 3, "num_polylines": 4, "points_per_polyline": 5,
+                "roadgraph_candidates": 200},
+        "model": {"tiny": {"width": 32, "blocks": 1, "heads": 2, "point_width": 8}, "phnn": {"hidden": 8}}})
+    net = build_model(p)
+    scen = real[:4]
+    paths = {}
+    for precision in ("float32", "bfloat16", "int8"):
+        builder, weights = closed_loop.dt_policy(net, p, precision=precision)
+        per = E.evaluate_scenarios(builder, weights, scen, others="playback", batch_size=4, keep_paths=True)
+        paths[precision] = per["sdc_xy"]
+        assert np.isfinite(per["ade"]).all()
+    for precision, tol in (("bfloat16", 0.1), ("int8", 0.2)):  # metres over 80 steps
+        gap = np.abs(paths[precision] - paths["float32"]).max()
+        assert 0 < gap < tol, (precision, gap)

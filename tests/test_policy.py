@@ -106,3 +106,43 @@ def test_split_layer_weights_give_the_same_step():
     b, _, c2 = control_step(net, *args, layers=net.dt.blocks.layer_weights())
     np.testing.assert_allclose(a, b, atol=1e-6)
     np.testing.assert_allclose(c1.k, c2.k, atol=1e-6)
+
+
+def test_controller_precisions():
+    """The deployed controller: float32 is control_step exactly; bfloat16 and int8
+    (transformer and the large encoder layers packed) stay close to it over an
+    episode of cached steps, and int8 is not bit-identical (it really is packed)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from flax import nnx
+
+    from pidt.models import PolicyNet, preset
+    from pidt.models.phnn import PhnnConfig
+    from pidt.models.quant import PackedLinear
+    from pidt.models.synthetic import random_observation
+    from pidt.obs_types import ObsConfig
+    from pidt.policy import Controller, control_step
+
+    cfg = ObsConfig(history=2, num_objects=2, num_polylines=2, points_per_polyline=3, num_lights=2)
+    net = PolicyNet(preset("tiny", dropout=0.0, width=32, blocks=2, heads=2, point_width=8, context=3),
+                    PhnnConfig(hidden=8), cfg, rngs=nnx.Rngs(0))
+    rng = np.random.default_rng(1)
+    obs = [jax.tree.map(jnp.asarray, random_observation(cfg, (1,), rng)) for _ in range(6)]
+
+    def episode(step):
+        cache, prev, out = net.dt.init_cache(1), jnp.zeros((1, 2)), []
+        for i, o in enumerate(obs):
+            prev, action, cache = step(cache, o, jnp.full((1,), 30.0 - i), jnp.full((1,), i, jnp.int32), prev)
+            out.append(np.asarray(action[0]))
+        return np.stack(out)
+
+    reference = episode(jax.jit(lambda *a: control_step(net, *a)))
+    np.testing.assert_allclose(episode(Controller(net, "float32")), reference, atol=1e-5)
+    bounds = np.float32([6.0, 0.3])
+    for precision, tol in [("bfloat16", 0.02), ("int8", 0.05)]:
+        ctrl = Controller(net, precision, min_size=32 * 32)
+        assert isinstance(ctrl.net.dt.encoder.fuse.fc2, PackedLinear)  # 32x32 reaches min_size
+        err = np.abs(episode(ctrl) - reference) / bounds
+        assert err.max() < tol, (precision, err.max())
+        assert err.max() > 0, precision

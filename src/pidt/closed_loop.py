@@ -16,6 +16,7 @@ from flax import nnx
 
 from pidt import obs as O
 from pidt import rewards as R
+from pidt.models.quant import check_precision, pack_linears
 from pidt.obs_types import ObsConfig
 from pidt.policy import policy_actor
 from pidt.sim.dynamics import BicycleModel
@@ -32,7 +33,8 @@ class DTPolicy:
     dynamics: BicycleModel = BicycleModel()
 
     def __call__(self, params):
-        net = nnx.merge(self.graphdef, params)
+        variables, layers = params if isinstance(params, tuple) else (params, None)
+        net = nnx.merge(self.graphdef, variables)
         return policy_actor(
             net,
             observe=lambda s, ctx: O.observe(s, ctx, self.obs_cfg),
@@ -41,11 +43,21 @@ class DTPolicy:
             prepare=lambda s: O.prepare(s, self.obs_cfg, self.num_candidates),
             refine=self.refine,
             dynamics=self.dynamics,
+            layers=layers,
         )
 
 
-def dt_policy(net, params, target_return: float | None = None) -> tuple[DTPolicy, Any]:
-    """(builder, weights) for a PolicyNet under the run's params."""
+def dt_policy(net, params, target_return: float | None = None,
+              precision: str = "float32") -> tuple[DTPolicy, Any]:
+    """(builder, weights) for a PolicyNet under the run's params.
+
+    precision bfloat16 / int8: the weights are the packed copies the deployed
+    controller runs (pidt.policy.Controller): (large Linear layers packed,
+    per-layer transformer weights)."""
+    layers = None
+    if check_precision(precision) != "float32":
+        layers = net.dt.blocks.layer_weights(precision)
+        net = pack_linears(net, precision)
     graphdef, variables = nnx.split(net)
     d = params.sim.dynamics
     builder = DTPolicy(
@@ -55,4 +67,5 @@ def dt_policy(net, params, target_return: float | None = None) -> tuple[DTPolicy
         refine=params.policy.refine,
         dynamics=BicycleModel(dt=d.dt, max_accel=d.max_accel, max_steering=d.max_steering),
     )
-    return builder, nnx.to_pure_dict(variables)
+    weights = nnx.to_pure_dict(variables)
+    return builder, weights if layers is None else (weights, layers)

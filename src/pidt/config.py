@@ -354,6 +354,10 @@ class Evaluate(Section):
     seeds: tuple[int, ...] = param((0, 1, 2), nonempty=True)
     batch_size: int = param(8, min=1)  # scenarios per jit(vmap) call
     worst_n: int = param(3, min=0)  # worst scenarios rendered to reports/worst
+    # Weights the learned policies run with (pidt.models.quant): float32 as
+    # trained, or the packed bfloat16 / int8 copies the batch-1 controller
+    # deploys (pidt.policy.Controller), to see their closed-loop effect.
+    precision: Literal["float32", "bfloat16", "int8"] = "float32"
 
 
 @dataclass(frozen=True)

@@ -29,13 +29,13 @@ def policies(params, models: Path):
         for seed in params.evaluate.seeds:
             p = runs.with_seed(params, seed, variant=variant, phnn=False)
             net = restore_model(models / "stage_one" / variant / f"seed-{seed}" / "checkpoints", p)
-            seeds.append((seed, *closed_loop.dt_policy(net, p)))
+            seeds.append((seed, *closed_loop.dt_policy(net, p, precision=params.evaluate.precision)))
         out.append((name, label, seeds))
     seeds = []
     for seed in params.evaluate.seeds:
         p = adapt.stage_two_params(params, seed)
         net = restore_model(models / "stage_two" / f"seed-{seed}" / "checkpoints", p)
-        seeds.append((seed, *closed_loop.dt_policy(net, p)))
+        seeds.append((seed, *closed_loop.dt_policy(net, p, precision=params.evaluate.precision)))
     out.append(("pidt", report.ablation_name(params.adapt), seeds))
     return out
 

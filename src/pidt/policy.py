@@ -34,6 +34,7 @@ from flax import nnx, struct
 
 from pidt.models.build import PolicyNet
 from pidt.models.dt import KVCache
+from pidt.models.quant import check_precision, pack_linears
 from pidt.obs_types import Observation
 from pidt.sim.agents import Actor, dynamics_output, sdc_mask
 from pidt.sim.dynamics import BicycleModel
@@ -60,11 +61,61 @@ def control_step(net: PolicyNet, cache: KVCache, obs: Observation, rtg, timestep
     return applied, action, cache
 
 
+class Controller:
+    """The deployed batch-1 controller: `control_step` compiled once over
+    inference weights prepared once.
+
+    What makes one step fast (benchmarks/policy_latency.py, docs/model.md):
+      - the weights are read once per step, so `precision` "int8" (default)
+        or "bfloat16" packs the transformer's and the encoder's large
+        matrices (pidt.models.quant), a quarter or half of float32's bytes;
+      - each block's weights sit in their own buffers (`Blocks.layer_weights`);
+      - the compiled step takes the weights as a flat list of arrays: jit
+        dispatch of the nested nnx.State costs milliseconds per call.
+    "float32" gives exactly `control_step`'s actions; the others differ by
+    the rounding of the weights and, for int8, of the activations
+    (tests/test_policy.py bounds it).  Transformer matrices are always
+    packed; other nnx.Linear layers from `min_size` weights up.
+
+        ctrl = Controller(net)
+        cache = ctrl.init_cache()
+        applied, dt_action, cache = ctrl(cache, obs, rtg, timestep, prev_action)
+    """
+
+    def __init__(self, net: PolicyNet, precision: str = "int8", refine: bool = True,
+                 dynamics: BicycleModel = BicycleModel(), parts: int = 1,
+                 min_size: int = 16384):
+        self.precision = check_precision(precision)
+        self._init_cache = net.dt.init_cache
+        layers = net.dt.blocks.layer_weights(precision, parts)
+        packed = pack_linears(net, precision, min_size=min_size, parts=parts)
+        self.net = packed  # the network as it runs (its large Linear layers packed)
+        graphdef, state = nnx.split(packed)
+        leaves, treedef = jax.tree.flatten((state, layers))
+        self.weights = leaves  # list of arrays: cheap to pass to jit
+
+        def step(weights, cache, obs, rtg, timestep, prev_action):
+            state, layers = jax.tree.unflatten(treedef, weights)
+            return control_step(nnx.merge(graphdef, state), cache, obs, rtg, timestep, prev_action,
+                                refine, dynamics, layers=layers)
+
+        self._step = jax.jit(step)
+
+    def init_cache(self, batch: int = 1) -> KVCache:
+        return self._init_cache(batch)
+
+    def __call__(self, cache: KVCache, obs: Observation, rtg, timestep, prev_action):
+        """(applied action [B, 2], DT action [B, 2], new cache); see control_step."""
+        return self._step(self.weights, cache, obs, rtg, timestep, prev_action)
+
+
 def policy_actor(net: PolicyNet, observe: Callable[[Any, Any], Observation],
                  reward_fn: Callable[[Any], jnp.ndarray], *, target_return: float,
                  prepare: Callable[[Any], Any] = lambda state: (), refine: bool = True,
-                 dynamics: BicycleModel = BicycleModel(), controlled_fn=sdc_mask) -> Actor:
-    """Actor driving the SDC with `net` conditioned on `target_return`."""
+                 dynamics: BicycleModel = BicycleModel(), controlled_fn=sdc_mask,
+                 layers=None) -> Actor:
+    """Actor driving the SDC with `net` conditioned on `target_return`.
+    layers: optional `net.dt.blocks.layer_weights(...)` (e.g. packed weights)."""
     graphdef, params = nnx.split(net)
     add_batch = lambda tree: jax.tree.map(lambda a: a[None], tree)
 
@@ -78,7 +129,7 @@ def policy_actor(net: PolicyNet, observe: Callable[[Any, Any], Observation],
         rtg = jnp.where(carry.count > 0, carry.rtg - reward_fn(state), carry.rtg)
         obs = add_batch(observe(state, carry.ctx))
         applied, _, cache = control_step(model, carry.cache, obs, rtg[None], carry.count[None],
-                                         carry.prev_action[None], refine, dynamics)
+                                         carry.prev_action[None], refine, dynamics, layers=layers)
         applied = dynamics.clip(applied[0])
         controlled = controlled_fn(state)
         per_object = jnp.where(controlled[:, None], applied[None, :], 0.0)

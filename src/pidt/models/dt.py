@@ -31,6 +31,7 @@ import numpy as np
 from flax import nnx, struct
 
 from pidt.models.encoder import SceneEncoder
+from pidt.models.quant import check_precision, matmul, pack_matrix
 from pidt.obs_types import ACTION_DIM, ObsConfig, Observation
 
 NEG_INF = -1e30  # finite, so a query whose keys are all masked gets no NaN
@@ -144,13 +145,29 @@ class Blocks(nnx.Module):
     NAMES = ("ln1_scale", "ln1_bias", "qkv", "qkv_bias", "proj", "proj_bias",
              "ln2_scale", "ln2_bias", "fc", "fc_bias", "fc_out", "fc_out_bias")
 
-    def layer_weights(self) -> tuple:
-        """The weights as one dict per layer (separate arrays).  For inference:
-        computed once outside jit and passed to __call__ as `layers`, the
-        per-step matmuls read each layer's own buffer, where slicing the
-        stacked weights inside the scan copies them every call (measured: the
-        `small` blocks' step 11.9 ms stacked vs ~4 ms split, batch 1 CPU)."""
-        return tuple({k: getattr(self, k)[...][i] for k in self.NAMES} for i in range(self.qkv.shape[0]))
+    MATRICES = ("qkv", "proj", "fc", "fc_out")
+
+    def layer_weights(self, precision: str = "float32", parts: int = 1) -> tuple:
+        """The weights as one dict per layer (separate arrays), for inference:
+        computed once outside jit and passed to __call__ as `layers`.
+
+        float32: the matrices as stored, each layer in its own buffer
+        (slicing the stacked weights inside the scan copies them every call:
+        measured 11.9 ms stacked vs ~4 ms split for the `small` blocks, batch
+        1 CPU).
+
+        bfloat16 / int8: each matrix becomes a PackedMatrix (pidt.models.quant):
+        transposed, so the dot streams contiguous rows, optionally cut into
+        `parts` separate dots.  A batch-1 step does little but read weights,
+        so fewer bytes are what makes it fast; biases and norms stay float32
+        (docs/model.md: latency and the action error against float32)."""
+        out = []
+        for i in range(self.qkv.shape[0]):
+            w = {k: getattr(self, k)[...][i] for k in self.NAMES}
+            if check_precision(precision) != "float32":
+                w.update({k: pack_matrix(w[k], precision, parts) for k in self.MATRICES})
+            out.append(w)
+        return tuple(out)
 
     def __call__(self, x, past_k, past_v, allowed, rate: float = 0.0, key=None, layers=None):
         """x [B, T, d]; past_k/v [n, B, H, S, hd]; allowed [B, T, S+T] bool.
@@ -171,7 +188,7 @@ class Blocks(nnx.Module):
             s_all = pk.shape[2] + t
             u_att, u_proj, u_mlp = _uniform_split(k_layer, rate, (b, heads, t, s_all), x.shape, x.shape)
             h = layer_norm(x, w["ln1_scale"], w["ln1_bias"])
-            qkv = h @ w["qkv"] + w["qkv_bias"]
+            qkv = matmul(h, w["qkv"]) + w["qkv_bias"]
             q, k, v = (a.reshape(b, t, heads, hd).transpose(0, 2, 1, 3)
                        for a in jnp.split(qkv, 3, axis=-1))
             k_all = jnp.concatenate([pk, k], axis=2)
@@ -180,9 +197,9 @@ class Blocks(nnx.Module):
             att = jnp.where(allowed[:, None], att, NEG_INF)
             att = dropout(jax.nn.softmax(att, axis=-1), rate, k_layer, u_att)
             y = jnp.einsum("bhqk,bhkc->bhqc", att, v_all).transpose(0, 2, 1, 3).reshape(b, t, d)
-            x = x + dropout(y @ w["proj"] + w["proj_bias"], rate, k_layer, u_proj)
+            x = x + dropout(matmul(y, w["proj"]) + w["proj_bias"], rate, k_layer, u_proj)
             h = layer_norm(x, w["ln2_scale"], w["ln2_bias"])
-            h = jax.nn.gelu(h @ w["fc"] + w["fc_bias"]) @ w["fc_out"] + w["fc_out_bias"]
+            h = matmul(jax.nn.gelu(matmul(h, w["fc"]) + w["fc_bias"]), w["fc_out"]) + w["fc_out_bias"]
             return x + dropout(h, rate, k_layer, u_mlp), (k, v)
 
         if layers is not None:
