@@ -16,9 +16,9 @@ from flax import nnx
 
 from pidt import obs as O
 from pidt import rewards as R
-from pidt.models.quant import check_precision, pack_linears
+from pidt.models.quant import check_precision
 from pidt.obs_types import ObsConfig
-from pidt.policy import policy_actor
+from pidt.policy import pack_policy, policy_actor
 from pidt.sim.dynamics import BicycleModel
 
 
@@ -51,13 +51,11 @@ def dt_policy(net, params, target_return: float | None = None,
               precision: str = "float32") -> tuple[DTPolicy, Any]:
     """(builder, weights) for a PolicyNet under the run's params.
 
-    precision bfloat16 / int8: the weights are the packed copies the deployed
-    controller runs (pidt.policy.Controller): (large Linear layers packed,
-    per-layer transformer weights)."""
+    precision bfloat16 / int8: the weights are the packed ones the deployed
+    controller runs (`pidt.policy.pack_policy`)."""
     layers = None
     if check_precision(precision) != "float32":
-        layers = net.dt.blocks.layer_weights(precision)
-        net = pack_linears(net, precision)
+        net, layers = pack_policy(net, precision)
     graphdef, variables = nnx.split(net)
     d = params.sim.dynamics
     builder = DTPolicy(

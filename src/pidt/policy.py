@@ -61,6 +61,14 @@ def control_step(net: PolicyNet, cache: KVCache, obs: Observation, rtg, timestep
     return applied, action, cache
 
 
+def pack_policy(net: PolicyNet, precision: str, *, parts: int = 1, min_size: int = 16384):
+    """(copy of `net` with its nnx.Linear layers of >= min_size weights packed,
+    per-layer transformer weights `net.dt.blocks.layer_weights(precision)`):
+    what the deployed controller runs (pidt.models.quant)."""
+    return (pack_linears(net, precision, min_size=min_size, parts=parts),
+            net.dt.blocks.layer_weights(precision, parts))
+
+
 class Controller:
     """The deployed batch-1 controller: `control_step` compiled once over
     inference weights prepared once.
@@ -87,8 +95,7 @@ class Controller:
                  min_size: int = 16384):
         self.precision = check_precision(precision)
         self._init_cache = net.dt.init_cache
-        layers = net.dt.blocks.layer_weights(precision, parts)
-        packed = pack_linears(net, precision, min_size=min_size, parts=parts)
+        packed, layers = pack_policy(net, precision, parts=parts, min_size=min_size)
         self.net = packed  # the network as it runs (its large Linear layers packed)
         graphdef, state = nnx.split(packed)
         leaves, treedef = jax.tree.flatten((state, layers))
