@@ -33,8 +33,8 @@ reward:                    # paper eqs. (3)-(5)
   discount: 1.0            # 0..1; the paper's return-to-go is undiscounted
 
 synth:                     # synthetic WOMD-format scenarios (stage synthesize)
-  num_train: 200           # scenarios in data/synth/train (extract keeps ~20%)
-  num_validation: 24       # scenarios in data/synth/validation (disjoint generator seeds)
+  num_train: 1000          # scenarios in data/synth/train (extract keeps ~20%: ~200 episodes)
+  num_validation: 64       # scenarios in data/synth/validation (disjoint generator seeds)
   scenarios_per_file: 8    # records per .tfrecord shard
   seed: 0                  # same seed -> byte-identical files
 
@@ -93,7 +93,7 @@ model:                     # Decision Transformer + PHNN (docs/model.md)
     mass: 1.0              # kg; cancels out of the motion (sets the energy unit)
 
 train:                     # AdamW, linear warmup + cosine decay (paper gives none)
-  steps: 300
+  steps: 1000
   batch_size: 32           # windows per step, global over all devices
   lr: 0.0003
   end_lr_ratio: 0.1        # final lr = end_lr_ratio * lr

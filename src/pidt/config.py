@@ -160,8 +160,10 @@ class Synth(Section):
     # data/synth/{train,validation}); small by default so the whole pipeline
     # runs in minutes on 2 cores. Scenario i of train uses generator index i,
     # of validation index 1_000_000_000 + i, so the splits never share a scenario.
-    num_train: int = param(200, min=1, max=1_000_000_000)
-    num_validation: int = param(24, min=1, max=1_000_000_000)
+    # 1000 train scenarios give ~200 expert episodes under the 20% subset;
+    # 64 validation scenarios make one scenario 1.6% of a rate.
+    num_train: int = param(1000, min=1, max=1_000_000_000)
+    num_validation: int = param(64, min=1, max=1_000_000_000)
     scenarios_per_file: int = param(8, min=1)
     seed: int = param(0, min=0)
 
@@ -293,7 +295,10 @@ class Model(Section):
 class Train(Section):
     # The paper gives no optimiser settings; AdamW with nanoGPT-like betas,
     # linear warmup then cosine decay to end_lr_ratio * lr.
-    steps: int = param(300, min=1)  # loss plateaus by ~300 on the embedded data
+    # The training loss flattens by ~300 steps on the embedded data, but
+    # closed-loop driving keeps improving (docs/model.md: ADE 7-9 m -> ~3 m
+    # at 1000 steps with ~200 episodes).
+    steps: int = param(1000, min=1)
     batch_size: int = param(32, min=1)  # windows per step (global, over all devices)
     lr: float = param(3e-4, gt=0.0)
     end_lr_ratio: float = param(0.1, min=0.0, max=1.0)
