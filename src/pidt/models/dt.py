@@ -161,10 +161,11 @@ class Blocks(nnx.Module):
         `parts` separate dots.  A batch-1 step does little but read weights,
         so fewer bytes are what makes it fast; biases and norms stay float32
         (docs/model.md: latency and the action error against float32)."""
+        packed = check_precision(precision) != "float32"
         out = []
         for i in range(self.qkv.shape[0]):
             w = {k: getattr(self, k)[...][i] for k in self.NAMES}
-            if check_precision(precision) != "float32":
+            if packed:
                 w.update({k: pack_matrix(w[k], precision, parts) for k in self.MATRICES})
             out.append(w)
         return tuple(out)
