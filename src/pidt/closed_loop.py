@@ -33,6 +33,7 @@ class DTPolicy:
     dynamics: BicycleModel = BicycleModel()
 
     def __call__(self, params):
+        """params: the nnx pure dict, or (pure dict, per-layer weights) from a packed dt_policy."""
         variables, layers = params if isinstance(params, tuple) else (params, None)
         net = nnx.merge(self.graphdef, variables)
         return policy_actor(

@@ -94,7 +94,6 @@ class Controller:
                  dynamics: BicycleModel = BicycleModel(), parts: int = 1,
                  min_size: int = 16384):
         self.precision = check_precision(precision)
-        self._init_cache = net.dt.init_cache
         packed, layers = pack_policy(net, precision, parts=parts, min_size=min_size)
         self.net = packed  # the network as it runs (its large Linear layers packed)
         graphdef, state = nnx.split(packed)
@@ -109,7 +108,7 @@ class Controller:
         self._step = jax.jit(step)
 
     def init_cache(self, batch: int = 1) -> KVCache:
-        return self._init_cache(batch)
+        return self.net.dt.init_cache(batch)
 
     def __call__(self, cache: KVCache, obs: Observation, rtg, timestep, prev_action):
         """(applied action [B, 2], DT action [B, 2], new cache); see control_step."""
