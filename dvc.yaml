@@ -1,6 +1,9 @@
 # The pidt pipeline. Each stage runs `python stages/<name>.py` from the
-# repository root and declares the params.yaml keys it reads, so DVC re-runs
-# exactly the stages an edit affects.
+# repository root and declares the params.yaml keys it reads and the code it
+# runs (every pidt module its script can import: tests/test_runs.py checks),
+# so DVC re-runs exactly the stages an edit affects. The training stages'
+# resumable runs fingerprint the same lists (pidt.runs): a run that DVC
+# re-runs because its code or params changed starts over.
 #
 # Real WOMD: point data.womd.train / data.womd.validation at your
 # tf.Example shards; the synthesize stage's output is then unused, and
@@ -10,9 +13,12 @@ stages:
     cmd: python stages/synthesize.py
     deps:
       - stages/synthesize.py
-      - src/pidt/womd/synth.py
-      - src/pidt/womd/features.py
-      - src/pidt/womd/tfrecord.py
+      - src/pidt/__init__.py
+      - src/pidt/config.py
+      - src/pidt/stage.py
+      - src/pidt/io.py
+      - src/pidt/datatypes.py
+      - src/pidt/womd
     params:
       - synth
     outs:
@@ -22,6 +28,11 @@ stages:
     cmd: python stages/extract.py
     deps:
       - stages/extract.py
+      - src/pidt/__init__.py
+      - src/pidt/config.py
+      - src/pidt/stage.py
+      - src/pidt/io.py
+      - src/pidt/datatypes.py
       - src/pidt/extract.py
       - src/pidt/records.py
       - src/pidt/scenario_store.py
@@ -37,11 +48,20 @@ stages:
     cmd: python stages/rollout.py
     deps:
       - stages/rollout.py
+      - src/pidt/__init__.py
+      - src/pidt/config.py
+      - src/pidt/stage.py
+      - src/pidt/io.py
+      - src/pidt/datatypes.py
+      - src/pidt/episodes.py
       - src/pidt/expert.py
       - src/pidt/obs.py
+      - src/pidt/obs_types.py
+      - src/pidt/records.py
       - src/pidt/rewards.py
-      - src/pidt/episodes.py
+      - src/pidt/scenario_store.py
       - src/pidt/sim
+      - src/pidt/womd
       - data/scenarios
     params:
       - sim
@@ -55,20 +75,30 @@ stages:
     cmd: python stages/train_dt.py
     deps:
       - stages/train_dt.py
+      - src/pidt/__init__.py
+      - src/pidt/config.py
+      - src/pidt/stage.py
+      - src/pidt/io.py
+      - src/pidt/datatypes.py
+      - src/pidt/episodes.py
+      - src/pidt/obs_types.py
+      - src/pidt/records.py
       - src/pidt/runs.py
       - src/pidt/train.py
-      - src/pidt/models
       - src/pidt/data
+      - src/pidt/models
+      - src/pidt/sim
       - data/expert
     params:
-      - seed
       - model
       - train
       - obs
+      - sim
       - evaluate.seeds
     outs:
       # Kept between runs so an interrupted stage resumes from its last
-      # checkpoint (a run whose params or data changed starts over: run.json).
+      # checkpoint; a run whose params, code or data changed starts over
+      # (run.json, pidt.runs).
       - models/stage_one:
           persist: true
     plots:
@@ -79,12 +109,28 @@ stages:
     cmd: python stages/adapt.py
     deps:
       - stages/adapt.py
+      - src/pidt/__init__.py
+      - src/pidt/config.py
+      - src/pidt/stage.py
+      - src/pidt/io.py
       - src/pidt/adapt.py
       - src/pidt/buffers.py
       - src/pidt/closed_loop.py
+      - src/pidt/datatypes.py
+      - src/pidt/episodes.py
+      - src/pidt/expert.py
+      - src/pidt/obs.py
+      - src/pidt/obs_types.py
       - src/pidt/policy.py
+      - src/pidt/records.py
+      - src/pidt/rewards.py
+      - src/pidt/runs.py
+      - src/pidt/scenario_store.py
       - src/pidt/train.py
+      - src/pidt/data
       - src/pidt/models
+      - src/pidt/sim
+      - src/pidt/womd
       - data/scenarios
       - data/expert
       - models/stage_one
@@ -96,8 +142,11 @@ stages:
       - policy
       - reward
       - rollout
+      - sim
       - evaluate.seeds
     outs:
+      # As stage one: resumed only while its params, code, data and stage
+      # one's weights are unchanged.
       - models/stage_two:
           persist: true
     plots:
@@ -108,11 +157,32 @@ stages:
     cmd: python stages/evaluate.py
     deps:
       - stages/evaluate.py
+      - src/pidt/__init__.py
+      - src/pidt/config.py
+      - src/pidt/stage.py
+      - src/pidt/io.py
+      - src/pidt/adapt.py
+      - src/pidt/buffers.py
+      - src/pidt/closed_loop.py
+      - src/pidt/datatypes.py
+      - src/pidt/episodes.py
       - src/pidt/evaluate.py
+      - src/pidt/expert.py
+      - src/pidt/obs.py
+      - src/pidt/obs_types.py
       - src/pidt/pipeline_eval.py
+      - src/pidt/policy.py
+      - src/pidt/records.py
       - src/pidt/report.py
+      - src/pidt/rewards.py
+      - src/pidt/runs.py
+      - src/pidt/scenario_store.py
+      - src/pidt/train.py
       - src/pidt/viz.py
+      - src/pidt/data
+      - src/pidt/models
       - src/pidt/sim
+      - src/pidt/womd
       - data/scenarios
       - models/stage_one
       - models/stage_two
@@ -120,6 +190,12 @@ stages:
       - evaluate
       - policy
       - sim
+      - reward
+      - obs
+      - model
+      - train
+      - adapt
+      - data.womd.validation
     metrics:
       - metrics/eval_idm.json:
           cache: false

@@ -1,8 +1,7 @@
 # Parameters of the pidt pipeline. Schema, ranges and the reasons behind each
 # default: src/pidt/config.py. Unknown keys are an error, not ignored.
 # Change one for an experiment with `dvc exp run -S reward.overlap=-5`.
-
-seed: 0
+# Training seeds: evaluate.seeds (one run of each learned policy per seed).
 
 data:
   womd:
@@ -30,7 +29,7 @@ reward:                    # paper eqs. (3)-(5)
   imitation_threshold_m: 0.2
   offroad: -2.0
   overlap: -10.0
-  discount: 1.0            # 0..1; the paper's return-to-go is undiscounted
+  discount: 1.0            # 0 < discount <= 1; the paper's return-to-go is undiscounted
 
 synth:                     # synthetic WOMD-format scenarios (stage synthesize)
   num_train: 1000          # scenarios in data/synth/train (extract keeps ~20%: ~200 episodes)
@@ -53,7 +52,7 @@ rollout:                   # expert rollouts (stage rollout)
   dynamics: bicycle        # bicycle | delta
   others: playback         # playback | idm
   batch_size: 8            # scenarios per jit(vmap) call
-  future_steps: 10         # logged positions ahead stored per step (PHNN targets)
+  future_steps: 10         # the episode's own SDC positions ahead stored per step (PHNN targets)
 
 model:                     # Decision Transformer + PHNN (docs/model.md)
   size: tiny               # tiny | small | large (presets below)
@@ -85,7 +84,7 @@ model:                     # Decision Transformer + PHNN (docs/model.md)
     point_width: 64
   phnn:                    # port-Hamiltonian refinement, paper eqs. 6-7
     enabled: true
-    horizon: 5             # steps integrated ahead and supervised on the log
+    horizon: 5             # steps integrated ahead, supervised on the episode's own motion
     dt: 0.1                # s per integration step
     integrator: rk4        # rk4 | leapfrog
     hidden: 64             # energy-correction MLP width

@@ -1,21 +1,24 @@
-"""Stage two end to end on real scenarios (small): exploration switch,
-buffers after the run, and resume after an interruption."""
+"""Stage two end to end on real scenarios (small): the ablation switches,
+buffers after the run, resume after an interruption, and a start over when
+stage one changed."""
 
+import dataclasses
 import json
+import shutil
 
 import jax
 import numpy as np
 import pytest
 from flax import nnx
 
-from pidt import adapt, expert, extract, runs
+from pidt import adapt, buffers, expert, extract, runs
 from pidt.config import Params, from_dict
 from pidt.io import write_json
 from pidt.train import fit, restore_model
 
 
-def _params(**adapt_kw):
-    return from_dict(Params, {
+def _raw(**adapt_kw):
+    return {
         "obs": {"history": 3, "num_objects": 3, "num_polylines": 4, "points_per_polyline": 5,
                 "roadgraph_candidates": 200},
         "model": {"tiny": {"width": 16, "blocks": 1, "heads": 2, "point_width": 8}, "phnn": {"hidden": 8}},
@@ -24,7 +27,11 @@ def _params(**adapt_kw):
         "adapt": {"num_scenarios": 16, "buffer_transitions": 640, "iterations": 3,
                   "hes": {"capacity": 64, "every": 8, "ratio": 0.5}, **adapt_kw},
         "evaluate": {"seeds": [0]},
-    })
+    }
+
+
+def _params(**adapt_kw):
+    return from_dict(Params, _raw(**adapt_kw))
 
 
 def test_exploration_starts_at_half_of_num_scenarios():
@@ -44,16 +51,64 @@ def prepared(tmp_path_factory, womd_dir):
     extract.extract_split(files, tmp / "scenarios", 1.0, max_num_rg_points=20000)
     write_json(tmp / "expert" / "manifest.json",
                expert.run_expert_dataset(tmp / "scenarios", tmp / "expert", p))
-    p1 = runs.with_seed(p, 0, variant="dt", phnn=False)
+    p1 = runs.stage_one_params(p, "dt", 0)
     loader = runs.expert_loader(p1, 0, expert_dir=tmp / "expert")
     fit(p1, loader.get_batch, tmp / "stage_one" / "checkpoints")
     return tmp, p
 
 
-def _run(prepared, name, **kw):
+def _run(prepared, name, params=None, stage_one="stage_one", **kw):
     tmp, p = prepared
-    return adapt.run_adapt(p, 0, tmp / "stage_one", tmp / name, tmp / f"live-{name}",
+    return adapt.run_adapt(params or p, 0, tmp / stage_one, tmp / name, tmp / f"live-{name}",
                            scenario_dir=tmp / "scenarios", expert_dir=tmp / "expert", **kw)
+
+
+def _leaves(net):
+    return [np.asarray(x) for x in jax.tree.leaves(nnx.state(net))]
+
+
+def _full(prepared):
+    tmp, _ = prepared
+    if not (tmp / "full" / "state.json").exists():  # a test run alone makes the full run too
+        _run(prepared, "full")
+    return json.loads((tmp / "full" / "state.json").read_text())
+
+
+def test_batches_mix_hes_windows_at_the_ratio():
+    from pidt.config import Hes
+
+    rng = np.random.default_rng(0)
+    traj = buffers.TrajectoryBuffer(10)
+    traj.extend([0, 1, 2])
+    single, overall = buffers.PriorityBuffer(4), buffers.PriorityBuffer(4)
+    single.offer(np.array([[100, 1], [100, 2]]), np.array([1.0, 2.0]))
+    overall.offer(np.array([[200, 3]]), np.array([1.0]))
+    keys, n = adapt.batch_keys(rng, traj, single, overall, Hes(ratio=0.5), 8, 80)
+    assert n == 4 and keys.shape == (8, 2)
+    assert set(keys[:4, 0]) <= {0, 1, 2} and set(keys[4:6, 0]) == {100} and set(keys[6:, 0]) == {200}
+    keys, n = adapt.batch_keys(rng, traj, single, overall, Hes(enabled=False, ratio=0.5), 8, 80)
+    assert n == 0 and set(keys[:, 0]) <= {0, 1, 2}
+    keys, n = adapt.batch_keys(rng, traj, buffers.PriorityBuffer(4), overall, Hes(ratio=0.5), 8, 80)
+    assert n == 0  # nothing to draw from yet (before the first priority refresh)
+
+
+def test_episodes_are_relabeled_with_the_run_discount(tmp_path):
+    ep = {"reward": np.array([1.0, 0.0, 2.0], np.float32), "action_valid": np.ones(3, bool)}
+    info = {"origin": "expert", "source": 0}
+    g = adapt.EpisodeStore([ep], tmp_path, 0.5).get(0, info)["rtg"]
+    np.testing.assert_allclose(g, [1.0 + 0.25 * 2.0, 0.5 * 2.0, 2.0])
+
+
+def _trained_phnn(tmp, name, p):
+    """(stage two's network, whether its PHNN moved away from its initialisation)."""
+    from pidt.models.build import build_model
+
+    p2 = adapt.stage_two_params(p, 0)
+    net = restore_model(tmp / name / "checkpoints", p2)
+    if net.phnn is None:
+        return net, None
+    fresh = build_model(p2).phnn  # run_adapt's initial PHNN (same seed)
+    return net, any(not np.array_equal(a, b) for a, b in zip(_leaves(net.phnn), _leaves(fresh)))
 
 
 def test_small_run_fills_the_buffers(prepared):
@@ -65,6 +120,12 @@ def test_small_run_fills_the_buffers(prepared):
     pr = np.asarray(st.single["priority"])
     assert np.all(np.diff(pr) <= 0) and pr[0] > pr[-1]  # highest first, a real spread
     assert "explore/return" in st.history[1] and "explore/return" not in st.history[0]
+    # HES: every training batch takes hes.ratio (0.5) of its windows from D_single / D_overall.
+    assert [h["train/hes_share"] for h in st.history] == [0.5, 0.5]
+    # PHNN: trained jointly (its loss logged, its weights moved).
+    assert all("train/phnn_loss" in h for h in st.history)
+    tmp, p = prepared
+    assert _trained_phnn(tmp, "full", p)[1] is True
     # Policy episodes are stored and relabeled: g_t = sum of later rewards.
     tmp, _ = prepared
     from pidt import buffers, episodes
@@ -72,24 +133,99 @@ def test_small_run_fills_the_buffers(prepared):
     uid = next(u for u in st.traj["uids"] if st.episodes[str(u)]["origin"] == "policy")
     ep, meta = episodes.decode_episode((tmp / "full" / "episodes" / f"{uid:07d}.rec").read_bytes())
     assert meta["origin"] == "policy"
-    g = buffers.relabel(ep)["rtg"]
+    g = buffers.relabel(ep, 1.0)["rtg"]
     np.testing.assert_allclose(g, np.cumsum(ep["reward"][::-1])[::-1], atol=1e-4)
 
 
-def test_interrupted_run_resumes_to_the_same_result(prepared):
+@pytest.mark.parametrize("switches", [dict(oirl=False, hes=True, phnn=False),
+                                      dict(oirl=False, hes=False, phnn=True)])
+def test_ablation_switches_change_what_the_loop_does(prepared, switches):
+    """Table I's switches, each doing what the paper says and nothing else:
+    adapt.oirl adds the policy's exploration episodes, adapt.hes.enabled mixes
+    hes.ratio of HES windows into every batch, adapt.phnn trains a PHNN
+    jointly.  With the full run (all on) these two runs tell the three
+    switches apart: every pair of switches differs in one of them."""
+    tmp, _ = prepared
+    p = _params(oirl=switches["oirl"], phnn=switches["phnn"],
+                hes={"capacity": 64, "every": 8, "ratio": 0.5, "enabled": switches["hes"]})
+    name = "ablation-" + "-".join(k for k, v in switches.items() if v)
+    st = _run(prepared, name, params=p)
+    assert st.round == 2 and st.train_step == 6
+    # No exploration: expert episodes only, no explore metrics, no policy records.
+    assert {st.episodes[str(u)]["origin"] for u in st.traj["uids"]} == {"expert"}
+    assert not any(k.startswith("explore/") for h in st.history for k in h)
+    assert not list((tmp / name / "episodes").iterdir())
+    if switches["hes"]:
+        assert len(st.single["keys"]) == 64 and [h["train/hes_share"] for h in st.history] == [0.5, 0.5]
+    else:
+        assert st.single["keys"] == [] and st.overall["keys"] == []  # never filled
+        assert [h["train/hes_share"] for h in st.history] == [0.0, 0.0]
+    net, phnn_trained = _trained_phnn(tmp, name, p)
+    if switches["phnn"]:
+        assert phnn_trained is True and all("train/phnn_loss" in h for h in st.history)
+    else:
+        assert net.phnn is None and not any("train/phnn_loss" in h for h in st.history)
+
+
+def test_run_interrupted_inside_a_round_resumes_to_the_same_result(prepared, monkeypatch):
+    """Killed after round 2's training saved its checkpoint but before the
+    loop state of round 2 was written: the rerun drops that checkpoint,
+    redoes round 2 and ends where the uninterrupted run does."""
     tmp, p = prepared
-    if not (tmp / "full" / "state.json").exists():  # run alone: make the uninterrupted run too
-        _run(prepared, "full")
-    st1 = _run(prepared, "interrupted", stop_after_round=1)
-    assert st1.round == 1
-    st2 = _run(prepared, "interrupted")  # the rerun picks up at round 1
-    assert st2.round == 2
-    full = json.loads((tmp / "full" / "state.json").read_text())
+    full = _full(prepared)
+    real_write, writes = adapt.write_json, []
+
+    def killed_on_second_state(path, obj):
+        writes.append(path)
+        if len(writes) == 2:
+            raise KeyboardInterrupt("killed before round 2's state was written")
+        real_write(path, obj)
+
+    monkeypatch.setattr(adapt, "write_json", killed_on_second_state)
+    with pytest.raises(KeyboardInterrupt):
+        _run(prepared, "interrupted")
+    monkeypatch.setattr(adapt, "write_json", real_write)
+    cut = json.loads((tmp / "interrupted" / "state.json").read_text())
+    assert cut["round"] == 1 and cut["train_step"] == 3
+    assert (tmp / "interrupted" / "checkpoints" / "6").is_dir()  # the unfinished round's checkpoint
+    st = _run(prepared, "interrupted")
+    assert st.round == 2
     resumed = json.loads((tmp / "interrupted" / "state.json").read_text())
-    for key in ("traj", "single", "overall", "train_step", "next_uid"):
+    for key in ("traj", "single", "overall", "train_step", "next_uid", "history"):
         assert full[key] == resumed[key], key
     p2 = adapt.stage_two_params(p, 0)
-    a = nnx.state(restore_model(tmp / "full" / "checkpoints", p2))
-    b = nnx.state(restore_model(tmp / "interrupted" / "checkpoints", p2))
-    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    a = restore_model(tmp / "full" / "checkpoints", p2)
+    b = restore_model(tmp / "interrupted" / "checkpoints", p2)
+    for x, y in zip(_leaves(a), _leaves(b)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_finished_run_is_a_no_op_and_a_new_stage_one_starts_it_over(prepared):
+    """Stage two's train section is its own (adapt.lr, ...), so a change of
+    train.lr reaches it only through stage one's weights: the fingerprint
+    holds them by content, and the finished run starts over."""
+    tmp, p = prepared
+    full = _full(prepared)
+    shutil.copytree(tmp / "full", tmp / "rerun")
+    ckpt = tmp / "rerun" / "checkpoints" / "6"
+    before = sorted((f.relative_to(ckpt), f.stat().st_mtime_ns) for f in ckpt.rglob("*"))
+    st = _run(prepared, "rerun")  # same inputs: nothing to do
+    assert dataclasses.asdict(st) == full
+    assert sorted((f.relative_to(ckpt), f.stat().st_mtime_ns) for f in ckpt.rglob("*")) == before
+
+    # `-S train.lr=...`: stage one retrains (same checkpoint folder names), then stage two.
+    p_lr = from_dict(Params, {**_raw(), "train": {**_raw()["train"], "lr": 3e-3}})
+    p1 = runs.stage_one_params(p_lr, "dt", 0)
+    loader = runs.expert_loader(p1, 0, expert_dir=tmp / "expert")
+    fit(p1, loader.get_batch, tmp / "stage_one_lr" / "checkpoints")
+    loader.close()
+    assert sorted(x.name for x in (tmp / "stage_one_lr" / "checkpoints").iterdir()) == \
+        sorted(x.name for x in (tmp / "stage_one" / "checkpoints").iterdir())
+    assert adapt.stage_two_params(p_lr, 0).train == adapt.stage_two_params(p, 0).train
+    st = _run(prepared, "rerun", params=p_lr, stage_one="stage_one_lr")
+    assert st.round == 2 and st.train_step == 6
+    assert st.history != full["history"]  # trained again, from the new stage one
+    p2 = adapt.stage_two_params(p_lr, 0)
+    old = restore_model(tmp / "full" / "checkpoints", p2)
+    new = restore_model(tmp / "rerun" / "checkpoints", p2)
+    assert any(not np.array_equal(x, y) for x, y in zip(_leaves(old), _leaves(new)))

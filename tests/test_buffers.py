@@ -52,7 +52,7 @@ def test_relabel_mixed_expert_and_policy_episodes():
     trans.add(1, 4)
     assert trans.full and trans.drain() == [0, 1] and trans.steps == 0
     for ep in (expert, policy):
-        g = buffers.relabel(ep)["rtg"]
+        g = buffers.relabel(ep, 1.0)["rtg"]
         np.testing.assert_allclose(g, [ep["reward"][t:].sum() for t in range(4)])
 
 

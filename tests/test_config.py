@@ -38,6 +38,8 @@ def test_repo_params_yaml_loads_with_paper_values(repo_root):
 
 def _leaf_keys(obj, prefix=""):
     for f in dataclasses.fields(obj):
+        if "internal" in f.metadata:  # set by the code, not a params.yaml key
+            continue
         value = getattr(obj, f.name)
         key = f"{prefix}{f.name}"
         if isinstance(value, Section):
@@ -79,8 +81,8 @@ def test_misspelt_key_names_it_and_suggests(tmp_path):
 
 
 def test_unknown_top_level_and_nested_key(tmp_path):
-    with pytest.raises(ConfigError, match=r"^sed: unknown key; did you mean 'seed'"):
-        load_text(tmp_path, "sed: 1\n")
+    with pytest.raises(ConfigError, match=r"^rewrd: unknown key; did you mean 'reward'"):
+        load_text(tmp_path, "rewrd: 1\n")
     with pytest.raises(ConfigError, match=r"^sim\.dynamics\.max_acel: .*'max_accel'"):
         load_text(tmp_path, "sim: {dynamics: {max_acel: 3}}\n")
 
@@ -96,7 +98,7 @@ def test_config_error_is_value_error():
         ("sim: {rollout_steps: 8.5}", "sim.rollout_steps", "expected int"),
         ("sim: {rollout_steps: true}", "sim.rollout_steps", "expected int"),
         ("reward: {overlap: true}", "reward.overlap", "expected float"),
-        ("seed: '3'", "seed", "expected int"),
+        ("synth: {seed: '3'}", "synth.seed", "expected int"),
         ("data: {womd: {train: 3}}", "data.womd.train", "expected str"),
         ("data: {on_error: ignore}", "data.on_error", "'raise', 'skip'"),
         ("sim: 5", "sim", "expected a mapping"),
@@ -113,13 +115,14 @@ def test_wrong_type_names_key(tmp_path, text, key, expected):
 @pytest.mark.parametrize(
     "text, key, allowed",
     [
-        ("reward: {discount: 1.5}", "reward.discount", "0.0 <= value <= 1.0"),
+        ("reward: {discount: 1.5}", "reward.discount", "0.0 < value <= 1.0"),
+        ("reward: {discount: 0}", "reward.discount", "0.0 < value <= 1.0"),
         ("sim: {rollout_steps: 81}", "sim.rollout_steps", "1 <= value <= 80"),
         ("sim: {rollout_steps: 0}", "sim.rollout_steps", "1 <= value <= 80"),
         ("sim: {dynamics: {dt: 0}}", "sim.dynamics.dt", "0.0 < value <= 1.0"),
         ("data: {max_num_objects: 129}", "data.max_num_objects", "1 <= value <= 128"),
         ("reward: {overlap: 10}", "reward.overlap", "value <= 0.0"),
-        ("seed: -1", "seed", "0 <= value"),
+        ("synth: {seed: -1}", "synth.seed", "0 <= value"),
     ],
 )
 def test_out_of_range_names_key_and_range(tmp_path, text, key, allowed):
@@ -133,6 +136,20 @@ def test_out_of_range_names_key_and_range(tmp_path, text, key, allowed):
 def test_nan_rejected(tmp_path):
     with pytest.raises(ConfigError, match=r"^reward\.imitation: NaN"):
         load_text(tmp_path, "reward: {imitation: .nan}\n")
+
+
+def test_top_level_seed_is_not_a_key(tmp_path):
+    # It used to be accepted and then ignored: every run's seed comes from
+    # evaluate.seeds (pidt.runs.with_seed), so `-S seed=1` did nothing.
+    with pytest.raises(ConfigError, match=r"^seed: not a params.yaml key \(the training seeds are evaluate.seeds"):
+        load_text(tmp_path, "seed: 3\n")
+    assert Params().seed == 0  # the per-run field stays, for the code to set
+
+
+def test_timestep_embedding_covers_the_rollout(tmp_path):
+    with pytest.raises(ConfigError, match=r"^model\.max_timestep: 40 is less than sim\.rollout_steps 80"):
+        load_text(tmp_path, "model: {max_timestep: 40}\n")
+    assert load_text(tmp_path, "model: {max_timestep: 40}\nsim: {rollout_steps: 40}\n").model.max_timestep == 40
 
 
 def test_cross_field_step_budget(tmp_path):
@@ -226,7 +243,7 @@ def test_rollout_steps_range_property(n):
 
 @given(st.floats(allow_nan=True, allow_infinity=True))
 def test_discount_range_property(x):
-    ok = not math.isnan(x) and 0.0 <= x <= 1.0
+    ok = not math.isnan(x) and 0.0 < x <= 1.0
     try:
         p = from_dict(Params, {"reward": {"discount": x}})
     except ConfigError as exc:

@@ -64,7 +64,7 @@ def test_every_stage_script_has_help(repo_root):
 
 def test_stage_main_loads_params_and_runs(tmp_path):
     params_file = tmp_path / "p.yaml"
-    params_file.write_text("seed: 7\n")
+    params_file.write_text("synth: {seed: 7}\n")
     seen = {}
 
     def run(params, args):
@@ -77,7 +77,7 @@ def test_stage_main_loads_params_and_runs(tmp_path):
         argv=["--params", str(params_file), "--extra", "3"],
     )
     assert code == 0
-    assert isinstance(seen["params"], Params) and seen["params"].seed == 7
+    assert isinstance(seen["params"], Params) and seen["params"].synth.seed == 7
     assert seen["extra"] == 3
 
 

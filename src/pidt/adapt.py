@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import shutil
 from pathlib import Path
 
@@ -39,7 +40,7 @@ from pidt.data.loader import ShuffleObstacleOrder, make_window, to_window
 from pidt.io import atomic_write, write_json
 from pidt.womd.reader import stack_scenarios
 
-STEPS = 80
+log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass
@@ -57,6 +58,9 @@ class LoopState:
 
 
 def stage_two_params(params, seed: int):
+    """The effective Params of stage two for one seed: stage two's own
+    optimiser settings (adapt.lr, adapt.warmup_steps, every fill's
+    iterations) in the train section, the PHNN per adapt.phnn."""
     a = params.adapt
     p = runs.with_seed(params, seed, variant="dt", phnn=a.phnn)
     fills = count_fills(params)
@@ -75,21 +79,44 @@ def explores(params, first_scenario: int) -> bool:
     return params.adapt.oirl and first_scenario >= params.adapt.num_scenarios // 2
 
 
+def episode_steps(params) -> int:
+    """Transitions per episode: the rollout stage's and the exploration's
+    sim.rollout_steps."""
+    return params.sim.rollout_steps
+
+
 def count_fills(params) -> int:
     steps, fills = 0, 0
     for start, end in rounds(params):
-        steps += (end - start) * STEPS * (2 if explores(params, start) else 1)
+        steps += (end - start) * episode_steps(params) * (2 if explores(params, start) else 1)
         if steps >= params.adapt.buffer_transitions:
             fills, steps = fills + 1, 0
     return fills
 
 
-class EpisodeStore:
-    """uid -> episode (flat arrays); expert episodes come from the expert
-    shards, policy episodes are written to run_dir/episodes/ as records."""
+def batch_keys(rng: np.random.Generator, traj, single, overall, hes, batch_size: int,
+               steps: int) -> tuple[np.ndarray, int]:
+    """(uid, end step) keys [batch_size, 2] of one training batch and how many
+    of them come from the HES buffers: with hes.enabled (and both buffers
+    holding windows), round(hes.ratio * batch_size) windows, half from
+    D_single and half from D_overall (each by priority); the rest uniformly
+    from D_traj."""
+    n_hes = int(round(hes.ratio * batch_size)) if hes.enabled and len(single) and len(overall) else 0
+    n_one = n_hes // 2
+    keys = [traj.sample_windows(rng, batch_size - n_hes, steps)]
+    if n_hes:
+        keys += [single.sample(rng, n_one), overall.sample(rng, n_hes - n_one)]
+    return np.concatenate(keys), n_hes
 
-    def __init__(self, expert_source, run_dir: Path):
+
+class EpisodeStore:
+    """uid -> relabeled episode (flat arrays, g_t with reward.discount);
+    expert episodes come from the expert shards, policy episodes are written
+    to run_dir/episodes/ as records."""
+
+    def __init__(self, expert_source, run_dir: Path, discount: float):
         self.expert = expert_source
+        self.discount = discount
         self.dir = Path(run_dir) / "episodes"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.cache: dict[int, dict] = {}
@@ -98,15 +125,16 @@ class EpisodeStore:
         blob = episodes.encode_episode(ep, scenario_id, "policy")
         with atomic_write(self.dir / f"{uid:07d}.rec", "wb") as f:
             f.write(blob)
-        self.cache[uid] = buffers.relabel(episodes.decode_episode(blob)[0])
+        self.cache[uid] = buffers.relabel(episodes.decode_episode(blob)[0], self.discount)
 
     def get(self, uid: int, info: dict) -> dict:
         if uid not in self.cache:
             if info["origin"] == "expert":
-                self.cache[uid] = buffers.relabel(self.expert[info["source"]])
+                self.cache[uid] = buffers.relabel(self.expert[info["source"]], self.discount)
             else:
                 blob = (self.dir / f"{uid:07d}.rec").read_bytes()
-                self.cache[uid] = buffers.relabel(episodes.decode_episode(blob, f"{self.dir}/{uid:07d}.rec")[0])
+                self.cache[uid] = buffers.relabel(episodes.decode_episode(blob, f"{self.dir}/{uid:07d}.rec")[0],
+                                                  self.discount)
         return self.cache[uid]
 
     def forget(self, uids) -> None:
@@ -118,7 +146,11 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
               scenario_dir: Path = Path("data/scenarios/train"), expert_dir: Path = runs.EXPERT_DIR,
               stop_after_round: int | None = None) -> LoopState:
     """Runs (or resumes) stage two for one seed.  `stop_after_round` ends the
-    run early, as an interruption would (tests)."""
+    run early, as an interruption would (tests).
+
+    The run resumes only when its fingerprint (pidt.runs) is unchanged: stage
+    two's effective params, its code, the expert and scenario data, and stage
+    one's params and final weights (by content); otherwise it starts over."""
     import jax
     import jax.numpy as jnp
     from dvclive import Live
@@ -132,12 +164,13 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
 
     a = params.adapt
     p = stage_two_params(params, seed)
-    p_one = runs.with_seed(params, seed, variant="dt", phnn=False)
-    fingerprint = {"adapt": a.as_dict(), "model": p.model.as_dict(), "train": p.train.as_dict(),
-                   "policy": p.policy.as_dict(), "seed": seed, "obs": p.obs.as_dict(),
-                   "rollout": p.rollout.as_dict(),
-                   "data": runs.data_fingerprint(expert_dir),
-                   "stage_one": sorted(x.name for x in (Path(stage_one_dir) / "checkpoints").iterdir())}
+    p_one = runs.stage_one_params(params, "dt", seed)
+    steps = episode_steps(params)
+    stage_one = restore_model(Path(stage_one_dir) / "checkpoints", p_one)
+    fingerprint = runs.run_fingerprint(
+        "adapt", p, seed,
+        data={"expert": runs.data_fingerprint(expert_dir), "scenarios": runs.data_fingerprint(scenario_dir)},
+        stage_one={"params": runs.stage_params("train_dt", p_one, seed), "weights": runs.weights_hash(stage_one)})
     resumed = runs.prepare_run_dir(run_dir, fingerprint)
     ckpt = Path(run_dir) / "checkpoints"
     state_path = Path(run_dir) / "state.json"
@@ -146,10 +179,14 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
 
     manifest = json.loads((Path(expert_dir) / "manifest.json").read_text())
     expert_src = EpisodeSource(sorted(Path(expert_dir).glob("*.array_record")))
+    got = np.asarray(expert_src[0]["reward"]).shape[0]
+    if got != steps:
+        raise SystemExit(f"adapt: {expert_dir} holds episodes of {got} steps but sim.rollout_steps is "
+                         f"{steps}; rerun stages/rollout.py")
     scenarios = {s.scenario_id: s for s in read_scenario_dir(scenario_dir)}
     ids = manifest["scenario_ids"]
     order = np.random.default_rng(seed).permutation(len(ids))
-    store = EpisodeStore(expert_src, run_dir)
+    store = EpisodeStore(expert_src, run_dir, p.reward.discount)
 
     trans, traj = buffers.TransitionBuffer(a.buffer_transitions), buffers.TrajectoryBuffer(a.traj_capacity)
     single, overall = buffers.PriorityBuffer(a.hes.capacity), buffers.PriorityBuffer(a.hes.capacity)
@@ -164,7 +201,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
         net = restore_model(ckpt, p, step=st.train_step)
     else:
         net = build_model(p)
-        net.dt = restore_model(Path(stage_one_dir) / "checkpoints", p_one).dt
+        net.dt = stage_one.dt
     init_net = net
     builder, _ = closed_loop.dt_policy(net, p, target_return=a.explore_target_return)
     context, horizon = p.model.context, p.model.phnn.horizon
@@ -184,7 +221,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
         return (((pred - jnp.clip(win.action, -bounds, bounds)) / bounds) ** 2).mean(-1)
 
     def refresh_priorities(weights, rng):
-        pool = traj.sample_windows(rng, min(4 * a.hes.capacity, len(traj.uids) * STEPS), STEPS)
+        pool = traj.sample_windows(rng, min(4 * a.hes.capacity, len(traj.uids) * steps), steps)
         for buf in (single, overall):
             if len(buf):
                 pool = np.concatenate([pool, buf.keys])
@@ -200,20 +237,18 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
         single.offer(pool, np.concatenate(la))
         overall.offer(pool, np.concatenate(lma))
 
-    def get_batch_factory(snapshot_seed: int):
-        b = p.train.batch_size
-
+    def get_batch_factory(snapshot_seed: int, drawn: dict):
         def get_batch(k: int):
             rng = np.random.default_rng([seed, snapshot_seed, k])
-            n_hes = int(round(a.hes.ratio * b)) if a.hes.enabled and len(single) and len(overall) else 0
-            n_one = n_hes // 2
-            keys = [traj.sample_windows(rng, b - n_hes, STEPS)]
-            if n_hes:
-                keys += [single.sample(rng, n_one), overall.sample(rng, n_hes - n_one)]
-            return windows(np.concatenate(keys), rng)
+            keys, n_hes = batch_keys(rng, traj, single, overall, a.hes, p.train.batch_size, steps)
+            drawn["windows"] += len(keys)
+            drawn["hes"] += n_hes
+            return windows(keys, rng)
 
         return get_batch
 
+    log.info("adapt seed %d: %s", seed, f"resuming at round {st.round}, training step {st.train_step}"
+             if resumed else "new run")
     with Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, resume=resumed) as live:
         for r, (start, end) in enumerate(rounds(params)):
             if r < st.round:
@@ -247,7 +282,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                     "explore/log_divergence": float(out["metric.log_divergence"][:n, 1:].mean()),
                 }
             for uid in new_uids:
-                trans.add(uid, STEPS)
+                trans.add(uid, steps)
             st.since_refresh += len(new_uids)
             if trans.full:
                 moved = trans.drain()
@@ -258,11 +293,15 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 if a.hes.enabled and st.since_refresh >= a.hes.every:
                     refresh_priorities(weights, np.random.default_rng([seed, r, 7]))
                     st.since_refresh = 0
-                result = fit(p, get_batch_factory(r), ckpt, until_step=st.train_step + a.iterations,
+                drawn = {"windows": 0, "hes": 0}
+                result = fit(p, get_batch_factory(r, drawn), ckpt, until_step=st.train_step + a.iterations,
                              init_from=init_net if st.train_step == 0 else None)
                 net = result.net
+                log.info("adapt seed %d round %d: trained steps %d-%d", seed, r,
+                         result.resumed_from or st.train_step, st.train_step + a.iterations)
                 st.train_step += a.iterations
                 round_log.update({f"train/{k}": v for k, v in result.metrics.items()})
+                round_log["train/hes_share"] = drawn["hes"] / max(drawn["windows"], 1)
             round_log["buffers/d_traj_episodes"] = len(traj.uids)
             round_log["buffers/hes_single"] = len(single)
             for k, v in round_log.items():

@@ -49,8 +49,10 @@ class TransitionBuffer:
         self.uids, self.steps = list(s["uids"]), int(s["steps"])
 
 
-def relabel(episode: dict, discount: float = 1.0) -> dict:
-    """Hindsight return relabeling of one episode (flat dict): g_t = sum_{k>=t} r_k."""
+def relabel(episode: dict, discount: float) -> dict:
+    """Hindsight return relabeling of one episode (flat dict):
+    g_t = sum_{k>=t} discount^(k-t) r_k (reward.discount; no default, so a
+    caller cannot silently drop the run's discount)."""
     out = dict(episode)
     mask = episode["action_valid"]
     out["rtg"] = np.asarray(rewards.returns_to_go(np.asarray(episode["reward"])[None], np.asarray(mask)[None],

@@ -45,6 +45,7 @@ class DTPolicy:
             refine=self.refine,
             dynamics=self.dynamics,
             layers=layers,
+            discount=self.reward_cfg.discount,  # the return-to-go update inverts the relabeling
         )
 
 

@@ -15,7 +15,9 @@ Supported field types: ``int``, ``float`` (ints accepted, bools not), ``bool``,
 ``str``, ``Literal[...]``, ``tuple[T, ...]`` / fixed tuples, ``Optional[T]``
 and nested section dataclasses. Constraints go in the field metadata through
 :func:`param`: inclusive ``min``/``max``, exclusive ``gt``/``lt``, and
-``nonempty`` for strings and tuples.
+``nonempty`` for strings and tuples. A field made with :func:`internal` is set
+by the code (e.g. the training seed of one run), never read from the file: a
+key of that name in ``params.yaml`` is an error saying where the value comes from.
 """
 
 from __future__ import annotations
@@ -60,6 +62,11 @@ def param(
     if nonempty:
         meta["nonempty"] = True
     return field(default=default, default_factory=default_factory, metadata=meta)
+
+
+def internal(default: Any, reason: str) -> Any:
+    """A field the code sets (``dataclasses.replace``), not a params.yaml key."""
+    return field(default=default, metadata={"internal": reason})
 
 
 class Section:
@@ -150,8 +157,11 @@ class Reward(Section):
     imitation_threshold_m: float = param(0.2, gt=0.0)
     offroad: float = param(-2.0, max=0.0)
     overlap: float = param(-10.0, max=0.0)
-    # The paper's return-to-go is an undiscounted sum; kept as a knob.
-    discount: float = param(1.0, min=0.0, max=1.0)
+    # The paper's return-to-go is an undiscounted sum; kept as a knob. It
+    # labels g_t = sum_k discount^(k-t) r_k (expert episodes, stage two's
+    # relabeling) and the closed loop inverts it, g_{t+1} = (g_t - r_t) / discount,
+    # so 0 is excluded (the return-to-go would say nothing about the future).
+    discount: float = param(1.0, gt=0.0, max=1.0)
 
 
 @dataclass(frozen=True)
@@ -197,8 +207,9 @@ class Rollout(Section):
     dynamics: Literal["bicycle", "delta"] = "bicycle"
     others: Literal["playback", "idm"] = "playback"
     batch_size: int = param(8, min=1)  # scenarios per jit(vmap) call
-    # Logged SDC positions stored per step for the PHNN's trajectory loss;
-    # the PHNN horizon must not exceed it.
+    # The episode's own SDC positions (t+1..t+F, where the rollout went, not
+    # the WOMD log) stored per step for the PHNN's trajectory loss; the PHNN
+    # horizon must not exceed it.
     future_steps: int = param(10, min=1, max=80)
 
 
@@ -369,7 +380,10 @@ class Evaluate(Section):
 class Params(Section):
     """The whole of ``params.yaml``."""
 
-    seed: int = param(0, min=0)
+    # The training seed of one run, not a params.yaml key: the training seeds
+    # are evaluate.seeds, and pidt.runs.with_seed sets this per run (it seeds
+    # the network's initialisation and the dropout keys).
+    seed: int = internal(0, "the training seeds are evaluate.seeds (one run per seed)")
     data: Data = field(default_factory=Data)
     sim: Sim = field(default_factory=Sim)
     reward: Reward = field(default_factory=Reward)
@@ -382,6 +396,13 @@ class Params(Section):
     policy: Policy = field(default_factory=Policy)
     adapt: Adapt = field(default_factory=Adapt)
     evaluate: Evaluate = field(default_factory=Evaluate)
+
+    def _validate(self, prefix: str) -> None:
+        if self.model.max_timestep < self.sim.rollout_steps:
+            raise ConfigError(
+                f"{_join(prefix, 'model.max_timestep')}: {self.model.max_timestep} is less than "
+                f"sim.rollout_steps {self.sim.rollout_steps} (the timestep embedding covers "
+                f"0..max_timestep-1); allowed: max_timestep >= sim.rollout_steps")
 
 
 # --------------------------------------------------------------------------
@@ -411,13 +432,17 @@ def from_dict(cls: type, raw: Any, prefix: str = "") -> Any:
             f"({', '.join(_field_names(cls))}), got {_describe(raw)}"
         )
     known = _field_names(cls)
+    internal_keys = {f.name: f.metadata["internal"] for f in dataclasses.fields(cls) if "internal" in f.metadata}
     for key in raw:
+        if key in internal_keys:
+            raise ConfigError(f"{_join(prefix, str(key))}: not a params.yaml key ({internal_keys[key]}); "
+                              f"remove it")
         if key not in known:
             raise ConfigError(_unknown_key_message(_join(prefix, str(key)), str(key), known, prefix))
     hints = _hints(cls)
     kwargs = {}
     for f in dataclasses.fields(cls):
-        if not f.init:
+        if not f.init or "internal" in f.metadata:
             continue
         key = _join(prefix, f.name)
         if f.name in raw:
@@ -437,7 +462,7 @@ def _hints(cls: type) -> dict[str, Any]:
 
 
 def _field_names(cls: type) -> list[str]:
-    return [f.name for f in dataclasses.fields(cls) if f.init]
+    return [f.name for f in dataclasses.fields(cls) if f.init and "internal" not in f.metadata]
 
 
 def _convert(tp: Any, value: Any, key: str, meta: Mapping[str, Any]) -> Any:

@@ -1,4 +1,4 @@
-"""Closed-loop evaluation: every policy on every scenario, 80 steps, no early
+"""Closed-loop evaluation: every policy on every scenario, 80 steps (sim.rollout_steps), no early
 termination, other agents IDM or log playback (paper Tables II-III).
 
 Per scenario (SDC only, steps t0+1 .. t0+80, i.e. the simulated states):

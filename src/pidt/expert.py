@@ -9,7 +9,8 @@ call turns a batch of scenarios into training episodes:
   action     [B, S, 2]  the bicycle action (accel, curvature) taken at t
   reward     [B, S]     r_t, scored on the state the action reached (t+1)
   rtg        [B, S]     g_t = sum of r_k for k >= t (hindsight relabeling)
-  future_xy  [B, S, F, 2] logged SDC positions at t+1..t+F in the frame at t
+  future_xy  [B, S, F, 2] the episode's own SDC positions at t+1..t+F in the frame
+             at t (where the rollout went, not the log: pidt.obs.future_positions)
 
 plus the SDC's simulated path and its per-state metrics for checking.
 """

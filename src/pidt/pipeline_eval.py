@@ -1,5 +1,6 @@
 """The evaluate stage's work: load every policy, run it closed loop against
-IDM and playback agents, aggregate over seeds, write metrics and reports."""
+IDM and playback agents (sim.init_steps of log, then sim.rollout_steps
+controlled steps), aggregate over seeds, write metrics and reports."""
 
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ def policies(params, models: Path):
     for name, label, variant in (("bc", "BC (no return-to-go)", "bc"), ("dt", "DT (stage one)", "dt")):
         seeds = []
         for seed in params.evaluate.seeds:
-            p = runs.with_seed(params, seed, variant=variant, phnn=False)
+            p = runs.stage_one_params(params, variant, seed)
             net = restore_model(models / "stage_one" / variant / f"seed-{seed}" / "checkpoints", p)
             seeds.append((seed, *closed_loop.dt_policy(net, p, precision=params.evaluate.precision)))
         out.append((name, label, seeds))
@@ -40,12 +41,18 @@ def policies(params, models: Path):
     return out
 
 
-def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, reports_dir: Path) -> dict:
+def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, reports_dir: Path,
+                   pols=None) -> dict:
+    """Writes metrics_dir/eval_{idm,playback}.json ({policy: {metric: {"mean", "std"}}} over
+    seeds) and reports_dir/{per_scenario.csv, benchmark.md, worst/}; returns the metrics.
+    pols: the policies as `policies` lists them (default: every policy of the run, from `models`);
+    the worst scenarios are those of policy "pidt" vs IDM, first seed."""
     from tqdm import tqdm
 
     parsed = list(read_scenario_dir(scenario_dir))
     ids = [p.scenario_id for p in parsed]
-    pols = policies(params, models)
+    pols = policies(params, models) if pols is None else pols
+    sim = params.sim
     results = {o: {} for o in OTHERS}
     rows, labels, worst_source = [], {}, None
     bar = tqdm(total=sum(len(s) for _, _, s in pols) * len(OTHERS), desc="evaluate", unit="run", disable=None)
@@ -56,7 +63,8 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
             for seed, builder, weights in seeds:
                 keep = name == "pidt" and others == "idm" and seed == seeds[0][0]
                 res = E.evaluate_scenarios(builder, weights, parsed, others=others,
-                                           batch_size=params.evaluate.batch_size, keep_paths=keep)
+                                           batch_size=params.evaluate.batch_size, init_steps=sim.init_steps,
+                                           num_steps=sim.rollout_steps, keep_paths=keep)
                 if keep:
                     worst_source = res
                 per_seed.append(E.aggregate(res))
@@ -78,18 +86,18 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
         (tmp / "per_scenario.csv").write_text(buf.getvalue())
         note = f"Scenarios from {scenario_dir} (data.womd.validation = {params.data.womd.validation})."
         (tmp / "benchmark.md").write_text(report.render(results, labels, params.adapt, len(parsed),
-                                                        params.evaluate.seeds, note))
+                                                        params.evaluate.seeds, note, sim.rollout_steps))
         if params.evaluate.worst_n and worst_source is not None:
-            save_worst_scenarios(tmp / "worst", parsed, worst_source, params.evaluate.worst_n)
+            save_worst_scenarios(tmp / "worst", parsed, worst_source, params.evaluate.worst_n, sim.init_steps)
     return results
 
 
-def save_worst_scenarios(out_dir: Path, parsed, res: dict, n: int) -> None:
+def save_worst_scenarios(out_dir: Path, parsed, res: dict, n: int, init_steps: int = 11) -> None:
     from pidt import viz
 
     # Worst first: failures, then the largest ADE.
     score = res["failure"] * 1e6 + np.nan_to_num(res["ade"])
-    steps = np.arange(10, 10 + res["sdc_xy"].shape[1])
+    steps = np.arange(init_steps - 1, init_steps - 1 + res["sdc_xy"].shape[1])  # the reset state, then each step
 
     def scene(i):
         return {"scenario": parsed[i].scenario, "sim_xy": res["sdc_xy"][i], "overlap": res["overlap_steps"][i] > 0,

@@ -1,7 +1,9 @@
 """The trained network as a closed-loop simulator policy (a pidt.sim Actor).
 
 Each control step: the reward received for the previous transition is
-subtracted from the return-to-go (as in the Decision Transformer paper), the
+subtracted from the return-to-go (as in the Decision Transformer paper; with
+reward.discount < 1 the inverse of the relabeling g_t = r_t + discount *
+g_{t+1}, i.e. g_{t+1} = (g_t - r_t) / discount), the
 observation is built, the DT makes one cached step (encoder on this step
 only, transformer on the new tokens only, see DecisionTransformer.step), the
 PHNN refines the action when present, and the SDC moves by the bicycle
@@ -119,9 +121,12 @@ def policy_actor(net: PolicyNet, observe: Callable[[Any, Any], Observation],
                  reward_fn: Callable[[Any], jnp.ndarray], *, target_return: float,
                  prepare: Callable[[Any], Any] = lambda state: (), refine: bool = True,
                  dynamics: BicycleModel = BicycleModel(), controlled_fn=sdc_mask,
-                 layers=None) -> Actor:
+                 layers=None, discount: float = 1.0) -> Actor:
     """Actor driving the SDC with `net` conditioned on `target_return`.
-    layers: optional `net.dt.blocks.layer_weights(...)` (e.g. packed weights)."""
+    layers: optional `net.dt.blocks.layer_weights(...)` (e.g. packed weights).
+    discount: reward.discount, as the training returns-to-go were labeled."""
+    if not 0.0 < discount <= 1.0:
+        raise ValueError(f"discount {discount}: allowed 0 < discount <= 1")
     graphdef, params = nnx.split(net)
     add_batch = lambda tree: jax.tree.map(lambda a: a[None], tree)
 
@@ -132,7 +137,7 @@ def policy_actor(net: PolicyNet, observe: Callable[[Any, Any], Observation],
 
     def step(state, carry: PolicyCarry):
         model = nnx.merge(graphdef, params)
-        rtg = jnp.where(carry.count > 0, carry.rtg - reward_fn(state), carry.rtg)
+        rtg = jnp.where(carry.count > 0, (carry.rtg - reward_fn(state)) / discount, carry.rtg)
         obs = add_batch(observe(state, carry.ctx))
         applied, _, cache = control_step(model, carry.cache, obs, rtg[None], carry.count[None],
                                          carry.prev_action[None], refine, dynamics, layers=layers)

@@ -42,13 +42,15 @@ def _ms(v) -> str:
     return f"{v[0]:.2f} ± {v[1]:.2f}"
 
 
-def render(results: dict, labels: dict, adapt, num_scenarios: int, seeds, data_note: str) -> str:
-    """results[others][policy][metric] = {"mean", "std"}; labels[policy] = display name."""
+def render(results: dict, labels: dict, adapt, num_scenarios: int, seeds, data_note: str,
+           rollout_steps: int = 80) -> str:
+    """results[others][policy][metric] = {"mean", "std"}; labels[policy] = display name;
+    rollout_steps: the controlled steps of each closed-loop run (sim.rollout_steps)."""
     idm, playback = results["idm"], results["playback"]
     lines = [
         "# Closed-loop benchmark",
         "",
-        f"This run: {num_scenarios} validation scenarios, 80 steps, no early termination; learned "
+        f"This run: {num_scenarios} validation scenarios, {rollout_steps} steps, no early termination; learned "
         f"policies trained with seeds {list(seeds)} (mean ± std over seeds). {data_note}",
         "Rates are the share of scenarios with at least one event (%). Paper numbers are on the "
         "whole WOMD v1.2 validation split; numbers from a different dataset or a CPU-sized model "

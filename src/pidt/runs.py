@@ -1,10 +1,44 @@
 """Training runs as the stages use them: one checkpoint directory per
-(policy, seed), resumable, and wiped when its inputs changed.
+(policy, seed), resumable, and started over when anything that shaped it
+changed.
 
 DVC keeps the checkpoint directories between runs (`persist: true`) so an
-interrupted stage resumes; a fingerprint file (run.json: the params that
-shape the run and the data manifest's hash) tells a resumable run from a
-stale one whose params or data changed, which starts over.
+interrupted stage resumes.  But DVC also reruns a stage whenever one of its
+deps or params changed, and then finds the previous run's checkpoints in
+place: resuming those would report a model that was never retrained.  So
+each run directory holds a fingerprint (run.json) of everything that shaped
+the run, and a run resumes only when its new fingerprint is equal:
+
+  params  the stage's params *as this run uses them* (`stage_params`): the
+          sections dvc.yaml lists for the stage, taken from the run's
+          effective Params (e.g. stage two's train section after
+          `adapt.stage_two_params` overwrote lr / warmup / steps; the model
+          section with this run's variant), plus the run's seed in place of
+          `evaluate.seeds`;
+  code    a hash of the stage's code deps as dvc.yaml declares them
+          (`code_fingerprint`);
+  data    the input data's manifest and shards (`data_fingerprint`);
+  upstream  for stage two, stage one's params and the content of its final
+          weights (`weights_hash`), not its checkpoint folder names.
+
+Anything else starts the run over (the directory is wiped).  A finished run
+asked to run again with an equal fingerprint is a no-op.
+
+Why the code hash comes from dvc.yaml, not from the modules a run imports:
+dvc.yaml's deps are what DVC hashes to decide that a stage reruns, so with
+the same list the two decisions agree — every code edit that makes DVC rerun
+a stage also makes its runs start over, and an edit DVC ignores cannot wipe a
+run that DVC would not rerun.  One list to keep true, and it is tested:
+tests/test_runs.py follows every `pidt` import reachable from each stage
+script and requires it to be covered by that stage's deps.  Hashing the
+modules found in sys.modules instead would depend on what the process
+happened to import before the fingerprint (tests, notebooks), and would
+disagree with DVC about stage scripts and modules imported late.
+
+Outside a DVC project (no dvc.yaml in the working directory, e.g. a notebook
+calling `run_adapt`), the fingerprint falls back to every source file of the
+pidt package and the whole effective Params: conservative, so any edit
+starts over.
 """
 
 from __future__ import annotations
@@ -12,12 +46,21 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import logging
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from pidt.io import write_json
 
+log = logging.getLogger(__name__)
+
 EXPERT_DIR = Path("data/expert")
+DVC_YAML = Path("dvc.yaml")
+# Deps that are not code: files whose bytes do not shape a run.
+_SKIP_PARTS = ("__pycache__",)
+_SKIP_SUFFIXES = (".pyc", ".pyo")
 
 
 def with_seed(params, seed: int, **model_overrides):
@@ -32,27 +75,141 @@ def file_hash(path: Path) -> str:
 
 
 def data_fingerprint(directory: Path) -> str:
-    """The manifest's hash plus each shard's name, size and modification time
-    (hashing multi-GB shards on every start would be slow; a rewrite by the
-    rollout stage changes their mtime)."""
+    """The manifest's hash (when the directory has one) plus each shard's
+    name, size and modification time (hashing multi-GB shards on every start
+    would be slow; a rewrite by the producing stage changes their mtime)."""
     directory = Path(directory)
-    h = hashlib.sha256(file_hash(directory / "manifest.json").encode())
+    manifest = directory / "manifest.json"
+    h = hashlib.sha256(file_hash(manifest).encode() if manifest.exists() else b"no manifest")
     for p in sorted(directory.glob("*.array_record")):
         st = p.stat()
         h.update(f"{p.name}:{st.st_size}:{st.st_mtime_ns}".encode())
     return h.hexdigest()[:16]
 
 
+def weights_hash(net) -> str:
+    """Content hash of a network's (or pure dict's) parameter arrays: each
+    leaf's path, dtype, shape and bytes.  Stable across saves and restores,
+    unlike checkpoint files (orbax metadata carries timestamps)."""
+    from flax import nnx
+    import jax
+
+    tree = nnx.to_pure_dict(nnx.state(net)) if isinstance(net, nnx.Module) else net
+    h = hashlib.sha256()
+    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        a = np.ascontiguousarray(np.asarray(leaf))
+        h.update(f"{jax.tree_util.keystr(path)}:{a.dtype.str}:{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
+# ---------------------------------------------------------------------------
+# What dvc.yaml says about a stage
+
+
+def _stage_spec(stage: str, root: Path) -> dict | None:
+    """The stage's entry in root/dvc.yaml; None outside a DVC project."""
+    import yaml
+
+    path = Path(root) / DVC_YAML
+    if not path.exists():
+        return None
+    stages = (yaml.safe_load(path.read_text()) or {}).get("stages") or {}
+    if stage not in stages:
+        raise KeyError(f"{path}: no stage {stage!r} (stages: {', '.join(stages)})")
+    return stages[stage]
+
+
+def _out_paths(entries) -> list[str]:
+    out = []
+    for e in entries or []:
+        out.extend([e] if isinstance(e, str) else list(e))
+    return out
+
+
+def code_deps(stage: str, root: Path = Path(".")) -> list[str] | None:
+    """The stage's deps in dvc.yaml that no stage produces (its code: stage
+    script and library sources), relative to root; None outside a DVC project."""
+    spec = _stage_spec(stage, root)
+    if spec is None:
+        return None
+    import yaml
+
+    stages = yaml.safe_load((Path(root) / DVC_YAML).read_text())["stages"]
+    produced = {p.rstrip("/") for s in stages.values()
+                for key in ("outs", "metrics", "plots") for p in _out_paths(s.get(key))}
+    return [d for d in spec.get("deps") or [] if d.rstrip("/") not in produced]
+
+
+def _source_files(path: Path) -> list[Path]:
+    if path.is_file():
+        return [path]
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path}: listed as a code dep in dvc.yaml but missing")
+    return sorted(p for p in path.rglob("*") if p.is_file() and p.suffix not in _SKIP_SUFFIXES
+                  and not any(part in _SKIP_PARTS for part in p.parts))
+
+
+def code_fingerprint(stage: str, root: Path = Path(".")) -> str:
+    """sha256 over the relative path and bytes of every file of the stage's
+    code deps (`code_deps`); outside a DVC project, over the pidt package."""
+    root = Path(root)
+    deps = code_deps(stage, root)
+    h = hashlib.sha256()
+    if deps is None:
+        import pidt
+
+        base = Path(pidt.__file__).parent
+        files = [(f"pidt/{p.relative_to(base)}", p) for p in _source_files(base)]
+    else:
+        files = [(str(p.relative_to(root)), p) for d in deps for p in _source_files(root / d)]
+    for name, p in files:
+        h.update(name.encode() + b"\0" + hashlib.sha256(p.read_bytes()).digest())
+    return h.hexdigest()[:16]
+
+
+def stage_params(stage: str, params, seed: int, root: Path = Path(".")) -> dict:
+    """The params dvc.yaml lists for `stage`, read from `params` (the run's
+    effective Params), with the run's seed in place of evaluate.seeds."""
+    spec = _stage_spec(stage, root)
+    names = [f.name for f in dataclasses.fields(params)] if spec is None else spec.get("params") or []
+    out = {"seed": seed}
+    for name in names:
+        if not isinstance(name, str):
+            raise ValueError(f"dvc.yaml stage {stage}: params entry {name!r}: only keys of params.yaml "
+                             f"are supported")
+        if name in ("evaluate.seeds", "seed"):
+            continue  # one run per seed: the run's own seed is recorded
+        value = params.section(name)
+        out[name] = value.as_dict() if hasattr(value, "as_dict") else value
+    return json.loads(json.dumps(out))  # tuples -> lists, as run.json stores them
+
+
+def run_fingerprint(stage: str, params, seed: int, root: Path = Path("."), **inputs) -> dict:
+    """What shaped one run of `stage`: its effective params, its code, and
+    `inputs` (data fingerprints, the upstream model, ...)."""
+    return {"stage": stage, "params": stage_params(stage, params, seed, root),
+            "code": code_fingerprint(stage, root), **inputs}
+
+
 def prepare_run_dir(run_dir: Path, fingerprint: dict) -> bool:
-    """Makes `run_dir` ready; returns True if it holds a resumable run."""
+    """Makes `run_dir` ready; returns True if it holds a resumable run (same
+    fingerprint).  A different fingerprint, or a directory without one (a
+    start that did not get as far as writing it), is wiped."""
     run_dir = Path(run_dir)
     marker = run_dir / "run.json"
+    new = json.loads(json.dumps(fingerprint))
     if marker.exists():
-        if json.loads(marker.read_text()) == json.loads(json.dumps(fingerprint)):
+        old = json.loads(marker.read_text())
+        if old == new:
+            log.info("%s: resuming (its inputs are unchanged)", run_dir)
             return True
+        changed = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        log.info("%s: starting over (%s changed)", run_dir, ", ".join(changed))
         shutil.rmtree(run_dir)
     elif run_dir.exists():
-        shutil.rmtree(run_dir)  # no fingerprint: an incomplete start
+        log.info("%s: starting over (no run.json: an incomplete start)", run_dir)
+        shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True)
     write_json(marker, fingerprint)
     return False
@@ -70,17 +227,22 @@ def expert_loader(params, seed: int, batch_size: int | None = None, workers: int
     return WindowLoader(ds, workers=workers)
 
 
-def train_stage_one(params, variant: str, seed: int, run_dir: Path, live_dir: Path):
+def stage_one_params(params, variant: str, seed: int):
+    """The effective Params of stage one's `variant` ("dt" or "bc") for one seed."""
+    return with_seed(params, seed, variant=variant, phnn=False)
+
+
+def train_stage_one(params, variant: str, seed: int, run_dir: Path, live_dir: Path,
+                    expert_dir: Path = EXPERT_DIR):
     """Stage one (expert data only) of `variant` ("dt" or "bc") for one seed."""
     from dvclive import Live
 
     from pidt.train import fit
 
-    p = with_seed(params, seed, variant=variant, phnn=False)
-    fingerprint = {"model": p.model.as_dict(), "train": p.train.as_dict(), "obs": p.obs.as_dict(),
-                   "seed": seed, "data": data_fingerprint(EXPERT_DIR)}
+    p = stage_one_params(params, variant, seed)
+    fingerprint = run_fingerprint("train_dt", p, seed, data=data_fingerprint(expert_dir))
     resumed = prepare_run_dir(run_dir, fingerprint)
-    loader = expert_loader(p, seed)
+    loader = expert_loader(p, seed, expert_dir=expert_dir)
     try:
         with Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, resume=resumed) as live:
             result = fit(p, loader.get_batch, Path(run_dir) / "checkpoints", live=live, progress=True)

@@ -8,8 +8,9 @@ Loss per real (mask) step of a window, averaged over real steps:
            target is clipped to the bounds because the tanh head cannot go past
            them (expert inverse-kinematics actions sometimes do).
   phnn     (when the net has a PHNN and train.phnn_weight > 0) the PHNN
-           rollout's mean squared position error against the logged future
-           positions (m^2), weighted by phnn_weight; gradients reach the DT
+           rollout's mean squared position error against the episode's own
+           future positions (m^2; pidt.obs.future_positions: where the rollout
+           went, not the WOMD log), weighted by phnn_weight; gradients reach the DT
            through the action it feeds the PHNN (joint training, stage two).
 
 Optimiser: global-norm clipping, AdamW (decay on matrices only), linear

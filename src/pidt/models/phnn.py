@@ -20,7 +20,8 @@ for the whole horizon.  Integrated with RK4 (or leapfrog) in steps of dt.
 
 The refined state after one step (position, velocity dH/dp, heading) becomes
 an action through the bicycle inverse (`refine_action`); `phnn_loss` fits
-the F integrated positions to the logged future positions.
+the F integrated positions to the episode's own future positions
+(pidt.obs.future_positions: where the rollout went, not the WOMD log).
 """
 
 from __future__ import annotations
@@ -165,7 +166,7 @@ def phnn_loss(phnn: PHNN, speed, action, future_xy, future_mask, step_mask):
     """Mean squared position error (m^2) of the PHNN's F-step rollout.
 
     speed [B, C] current SDC speed, action [B, C, 2] the DT's action,
-    future_xy [B, C, F, 2] logged positions in the SDC frame, future_mask
+    future_xy [B, C, F, 2] the episode's own future positions in the SDC frame, future_mask
     [B, C, F], step_mask [B, C]."""
     q, _, _ = phnn.rollout(speed, action, steps=future_xy.shape[-2])
     err = jnp.sum((q - future_xy) ** 2, -1)
