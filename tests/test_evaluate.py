@@ -1,5 +1,7 @@
-"""Closed-loop evaluation: the log-expert baseline against Waymax's numbers."""
+"""Closed-loop evaluation: the log-expert baseline against Waymax's numbers,
+the aggregation over scenarios and seeds, and the evaluate stage's outputs."""
 
+import csv
 import json
 
 import numpy as np
@@ -15,6 +17,27 @@ REF_KEYS = {"collision": "window_overlap_any", "offroad": "window_offroad_any",
 @pytest.fixture(scope="module")
 def real(womd_dir):
     return list(read_scenarios(str(womd_dir / "*.tfrecord"), 20000))
+
+
+def _progress_along_log(qx, qy, log_x, log_y):
+    """Route progress by its definition (docs/sim.md), in numpy: arc length of
+    the projection of (qx, qy) on the polyline through the logged positions,
+    end segments extended, over the polyline's length; 1 if it has none."""
+    p = np.stack([log_x, log_y], -1)
+    seg = np.diff(p, axis=0)
+    length = np.hypot(*seg.T)
+    keep = length > 1e-6
+    a, seg, length = p[:-1][keep], seg[keep], length[keep]
+    if not len(length):
+        return 1.0
+    start = np.concatenate([[0.0], np.cumsum(length)[:-1]])
+    u = ((np.array([qx, qy]) - a) * seg).sum(-1) / length**2
+    lo = np.where(np.arange(len(u)) == 0, -np.inf, 0.0)
+    hi = np.where(np.arange(len(u)) == len(u) - 1, np.inf, 1.0)
+    u = np.clip(u, lo, hi)
+    d = np.hypot(*(a + u[:, None] * seg - np.array([qx, qy])).T)
+    k = np.argmin(d)
+    return (start[k] + u[k] * length[k]) / length.sum(), length.sum()
 
 
 @pytest.mark.parametrize("others,key", [("playback", "rollout_expert_sdc_log_others"),
@@ -33,16 +56,113 @@ def test_log_expert_reproduces_reference_rates(real, reference_dir, others, key)
     assert got["ade"] == pytest.approx(want_ade, abs=1e-3)
     if others == "idm":
         assert got["collision"] > 0  # IDM agents run into the expert in some scenarios
+    # Per scenario: the final displacement from the log, and route progress of the
+    # reference rollout's last position along the logged path (Waymax's own
+    # progress metric needs routes public WOMD lacks; docs/sim.md).
+    moving = 0
+    for i, p in enumerate(real):
+        ref = json.loads((reference_dir / f"{p.scenario_id}.json").read_text())
+        roll, sdc = ref[key], ref["sdc"]
+        assert per["final_displacement"][i] == pytest.approx(roll["summary"]["log_divergence_final"], abs=0.02), \
+            p.scenario_id
+        want, length = _progress_along_log(roll["sdc_x"][-1], roll["sdc_y"][-1], sdc["log_x"], sdc["log_y"])
+        # Our rollout ends within a few cm of Waymax's (test_expert): compare the
+        # arc lengths in metres (a near-stationary log makes the ratio itself noisy).
+        assert abs(per["route_progress"][i] - want) * length < 0.05, (p.scenario_id, per["route_progress"][i], want)
+        moving += length > 10.0
+    assert moving > len(real) // 2
 
 
 def test_aggregate_and_seed_statistics():
     per = {k: np.array([0.0, 1.0, 1.0, 0.0]) for k in E.SCENARIO_KEYS}
     per["ade"] = np.array([1.0, 2.0, 3.0, 4.0])
     per["route_progress"] = np.array([1.0, 0.5, np.nan, 1.5])
+    per["final_displacement"] = np.array([0.5, np.nan, 1.5, 1.0])
     agg = E.aggregate(per)
     assert agg["collision"] == 50.0 and agg["ade"] == 2.5 and agg["route_progress"] == 100.0
+    assert agg["offroad_step_rate"] == 50.0 and agg["final_displacement"] == 1.0  # m, not %
     ms = E.mean_std([{"a": 1.0}, {"a": 3.0}])
     assert ms["a"] == {"mean": 2.0, "std": 1.0}
+    # Three seeds, every metric: mean and population std per metric.
+    seeds = [{"ade": 1.0, "collision": 10.0}, {"ade": 2.0, "collision": 40.0}, {"ade": 6.0, "collision": 10.0}]
+    ms = E.mean_std(seeds)
+    assert ms["ade"]["mean"] == 3.0 and ms["ade"]["std"] == pytest.approx(np.sqrt(14 / 3))
+    assert ms["collision"] == {"mean": 20.0, "std": pytest.approx(np.sqrt(200))}
+
+
+def _ms(mean, std):
+    return {"mean": mean, "std": std}
+
+
+def test_report_rows_on_a_hand_made_result():
+    from pidt import report
+    from pidt.config import Adapt, Hes
+
+    res = {k: _ms(1.0, 0.5) for k in ("offroad", "collision", "kinematic_infeasibility", "ade",
+                                       "route_progress", "failure")}
+    dt = dict(res, offroad=_ms(12.5, 1.25), ade=_ms(3.0, 0.25))
+    pidt = dict(res, collision=_ms(2.0, 0.1), failure=_ms(7.0, 0.7), route_progress=_ms(96.5, 3.5))
+    results = {"idm": {"dt": dt, "pidt": pidt}, "playback": {"dt": dt, "pidt": pidt}}
+    labels = {"dt": "DT (stage one)", "pidt": "PiDT + OIRL"}
+    adapt = Adapt(hes=Hes(enabled=False), phnn=False)
+    text = report.render(results, labels, adapt, 7, (0, 1, 2), "Note.", rollout_steps=40)
+    table1 = text[text.index("## Table I "):text.index("## Table II")]
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in table1.splitlines() if line.startswith("| ")}
+    assert "7 validation scenarios, 40 steps" in text and "seeds [0, 1, 2]" in text
+    # Table I: stage one's DT and this run's ablation row, (off-road, collision, ADE) then the paper's.
+    assert rows["PiDT (DT, stage one)"].startswith("| PiDT (DT, stage one) | 12.50 ± 1.25 | 1.00 ± 0.50 | 3.00 ± 0.25 | 6.21 ± 0.35")
+    assert rows["PiDT + OIRL"].startswith("| PiDT + OIRL | 1.00 ± 0.50 | 2.00 ± 0.10 | 1.00 ± 0.50 | 4.32 ± 0.27")
+    assert "not in this run" in rows["PiDT + OIRL + HES"]
+    # Table II (vs IDM): off-road, collision, KI, ADE, progress; Table III: failure, progress.
+    table2 = text[text.index("## Table II"):text.index("## Table III")]
+    assert "| DT (stage one) | 12.50 ± 1.25 | 1.00 ± 0.50 | 1.00 ± 0.50 | 3.00 ± 0.25 | 1.00 ± 0.50 | 6.21 / 3.62 / 0.00 / 8.32 / 116.78 |" in table2
+    table3 = text[text.index("## Table III"):]
+    assert "| PiDT + OIRL | 7.00 ± 0.70 | 96.50 ± 3.50 | 3.17 ± 0.22 | 104.63 ± 2.63 |" in table3
+
+
+def test_run_evaluation_writes_seed_statistics_rows_and_reports(tmp_path, womd_dir):
+    """The evaluate stage's aggregation on a hand-made policy list: a "pidt"
+    whose two seeds are the log expert and constant velocity, so its mean ±
+    std is known from running each alone; sim.init_steps / rollout_steps
+    reach every closed-loop run."""
+    from pidt import extract, pipeline_eval
+    from pidt.config import Params, from_dict
+    from pidt.scenario_store import read_scenario_dir
+
+    names = ["a3bb37c25ce56418.tfrecord", "1c365f15b70ebdbf.tfrecord"]
+    extract.extract_split([str(womd_dir / n) for n in names], tmp_path / "val", 1.0, max_num_rg_points=20000)
+    params = from_dict(Params, {"sim": {"init_steps": 21, "rollout_steps": 20},
+                                "evaluate": {"seeds": [0, 1], "batch_size": 2, "worst_n": 1}})
+    pols = [("log_expert", "Log expert", [(None, E.log_expert, None)]),
+            ("pidt", "PiDT + OIRL + HES + PHNN", [(0, E.log_expert, None), (1, E.constant_velocity, None)])]
+    out = pipeline_eval.run_evaluation(params, tmp_path / "val", tmp_path / "models", tmp_path / "metrics",
+                                       tmp_path / "reports", pols=pols)
+    parsed = list(read_scenario_dir(tmp_path / "val"))
+    ids = [p.scenario_id for p in parsed]
+    for others in ("idm", "playback"):
+        written = json.loads((tmp_path / "metrics" / f"eval_{others}.json").read_text())
+        assert written == json.loads(json.dumps(out[others]))
+        runs = [E.evaluate_scenarios(b, None, parsed, others=others, batch_size=2, init_steps=21, num_steps=20)
+                for b in (E.log_expert, E.constant_velocity)]
+        agg = [E.aggregate(r) for r in runs]
+        for k in E.SCENARIO_KEYS:
+            vals = [a[k] for a in agg]
+            assert written["pidt"][k]["mean"] == pytest.approx(np.mean(vals), nan_ok=True), k
+            assert written["pidt"][k]["std"] == pytest.approx(np.std(vals), nan_ok=True), k
+            assert written["log_expert"][k] == {"mean": pytest.approx(agg[0][k], nan_ok=True), "std": 0.0}
+        # 20 controlled steps from t = 20: the expert covers well under half of its logged path.
+        assert written["log_expert"]["route_progress"]["mean"] < 50.0
+    with open(tmp_path / "reports" / "per_scenario.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == (1 + 2) * 2 * len(ids)  # (policy, seed) x others x scenarios
+    assert list(rows[0]) == ["policy", "seed", "others", "scenario_id", *E.SCENARIO_KEYS]
+    cv = [r for r in rows if r["policy"] == "pidt" and r["seed"] == "1" and r["others"] == "playback"]
+    assert [r["scenario_id"] for r in cv] == ids
+    np.testing.assert_allclose([float(r["ade"]) for r in cv], runs[1]["ade"], rtol=1e-6)
+    assert {r["seed"] for r in rows if r["policy"] == "log_expert"} == {""}
+    md = (tmp_path / "reports" / "benchmark.md").read_text()
+    assert "2 validation scenarios, 20 steps" in md and "| PiDT + OIRL + HES + PHNN |" in md
+    assert len(list((tmp_path / "reports" / "worst").glob("*.png"))) == 1
 
 
 def test_packed_precisions_run_closed_loop(real):

@@ -16,13 +16,16 @@ from pidt.sim.state import reset
 from pidt.womd import stack_scenarios
 
 NUM = 8  # one rollout batch of real scenarios
+# Its expert hits the curvature bound (0.3 1/m) at |a| < 6 m/s^2: the bound check below
+# has something to check even where the acceleration stays inside its own bound.
+AT_CURVATURE_BOUND = "c0d981c0139dfecd.tfrecord"
 
 
 @pytest.fixture(scope="module")
 def expert_run(tmp_path_factory, womd_dir):
     """Runs the rollout stage's library path: extract 8 files, roll them out, read the shards."""
     tmp = tmp_path_factory.mktemp("expert")
-    files = [str(f) for f in sorted(womd_dir.glob("*.tfrecord"))[:NUM]]
+    files = [str(f) for f in sorted(womd_dir.glob("*.tfrecord"))[:NUM - 1]] + [str(womd_dir / AT_CURVATURE_BOUND)]
     extract.extract_split(files, tmp / "scenarios", 1.0, max_num_rg_points=20000)
     manifest = expert.run_expert_dataset(tmp / "scenarios", tmp / "expert", Params())
     eps = list(episodes.iter_episodes(sorted((tmp / "expert").glob("*.array_record"))))
@@ -68,7 +71,12 @@ def test_episode_layout(expert_run):
     assert meta["origin"] == "expert"
     assert arrays["obs.roadgraph"].shape == (80, 30, 10, 24) and arrays["obs.objects"].shape == (80, 15, 10, 6)
     np.testing.assert_array_equal(arrays["timestep"], np.arange(80))
-    assert arrays["action_valid"].all() and np.abs(arrays["action"]).max(0).tolist() <= [6.0, 0.3 + 1e-6]
+    assert arrays["action_valid"].all()
+    # The actions stay within the bicycle bounds, each bound on its own (a list
+    # `<=` compares lexicographically: it never looks at the curvature while |a| < 6).
+    peak = np.stack([np.abs(a["action"]).max(0) for a, _ in eps])  # [episodes, 2]
+    assert np.all(peak <= np.array([6.0, 0.3]) + 1e-6), peak
+    assert np.isclose(peak[:, 1].max(), 0.3)  # the curvature bound is reached (and held)
     # The PHNN target at t, one step ahead, is close to where the SDC went (it tracks its log).
     step = np.hypot(*arrays["future_xy"][:, 0].T)
     assert np.all(step[arrays["future_mask"][:, 0]] < 4.0)

@@ -34,10 +34,10 @@ def reward_fn(state):
     return 1.0 + 0.1 * state.current.x[0]
 
 
-def _run(net, steps, refine=True):
+def _run(net, steps, refine=True, discount=1.0):
     """Steps the actor by hand, recording what the policy saw."""
     actor = policy_actor(net, observe, reward_fn, target_return=50.0, prepare=lambda s: 100.0,
-                         refine=refine)
+                         refine=refine, discount=discount)
     step = jax.jit(actor.step)
     state, carry = _state(), actor.init(_state())
     seen = []
@@ -62,6 +62,51 @@ def test_cached_policy_matches_full_recompute_and_conditions_on_return():
     # The SDC moved by the bicycle model under those actions; the other object replays its log.
     assert float(final.current.x[0]) > 2.0
     np.testing.assert_allclose(final.current.x[1], final.log_trajectory.x[1, 16], atol=1e-5)
+
+
+def test_return_to_go_update_inverts_the_discounted_relabeling():
+    """reward.discount < 1: g_t = r_t + discount * g_{t+1}, so the closed loop
+    conditions on g_{t+1} = (g_t - r_t) / discount, as the training returns
+    were labeled."""
+    net = PolicyNet(CFG, None, OBS, rngs=nnx.Rngs(1))
+    _, seen = _run(net, 4, discount=0.5)
+    rtg = [float(s[1]) for s in seen]
+    rewards = [float(s[3]) for s in seen]  # reward of the transition into each step's state
+    want = [50.0]
+    for r in rewards[1:]:
+        want.append((want[-1] - r) / 0.5)
+    np.testing.assert_allclose(rtg, want, rtol=1e-5)
+
+
+def _nontrivial_phnn(seed=2):
+    net = PolicyNet(CFG, PhnnConfig(horizon=2, hidden=8), OBS, rngs=nnx.Rngs(seed))
+    net.phnn.out.kernel[...] = jnp.ones_like(net.phnn.out.kernel[...])  # a learned, non-zero energy correction
+    return net
+
+
+def test_phnn_refinement_changes_the_applied_action():
+    """With a PHNN (and policy.refine), the action applied is the PHNN-refined
+    DT action, in one control step and in closed loop; refine=False applies
+    the DT's own action."""
+    from pidt.models.synthetic import random_observation
+    from pidt.policy import control_step
+
+    net = _nontrivial_phnn()
+    obs = jax.tree.map(jnp.asarray, random_observation(OBS, (2,), np.random.default_rng(0)))
+    obs = obs.replace(sdc=obs.sdc.at[..., -1, 3].set(jnp.array([6.0, 12.0])))  # speeds
+    args = (net.dt.init_cache(2), obs, jnp.full((2,), 30.0), jnp.zeros((2,), jnp.int32), jnp.zeros((2, 2)))
+    applied, action, _ = control_step(net, *args)
+    refined = net.phnn.refine_action(obs.sdc[..., -1, 3], action)
+    np.testing.assert_allclose(applied, refined, atol=1e-6)
+    assert float(jnp.abs(applied - action).max()) > 1e-3
+    plain, action2, _ = control_step(net, *args, refine=False)
+    np.testing.assert_array_equal(plain, action2)
+    np.testing.assert_allclose(action2, action, atol=1e-6)
+    # Closed loop: the refinement moves the SDC.
+    with_refine, seen = _run(net, 4)
+    without, seen_plain = _run(net, 4, refine=False)
+    assert abs(float(with_refine.current.x[0]) - float(without.current.x[0])) > 1e-3
+    assert float(jnp.abs(seen[1][2] - seen_plain[1][2]).max()) > 1e-3  # the a_{t-1} fed back
 
 
 def test_phnn_refined_policy_runs_inside_a_jitted_rollout():
