@@ -41,6 +41,9 @@ def test_exploration_starts_at_half_of_num_scenarios():
     assert not any(adapt.explores(_params(num_scenarios=40, oirl=False), s) for s, _ in adapt.rounds(p))
     # 8 expert episodes (640 steps) per round, then 16: A = 640 fills every round.
     assert adapt.count_fills(p) == 5
+    # Episodes are sim.rollout_steps long: 40-step episodes fill A every other expert round.
+    p40 = from_dict(Params, {**_raw(num_scenarios=40), "sim": {"rollout_steps": 40}})
+    assert adapt.episode_steps(p40) == 40 and adapt.count_fills(p40) == 3
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,7 @@
-"""The whole DVC pipeline in a temporary git repository, at toy size: two
-experiments with different params, then `dvc metrics diff` between them."""
+"""The whole DVC pipeline in a temporary git repository, at toy size: a
+baseline, an experiment with another stage-one learning rate (`dvc metrics
+diff` between them), then an edit of the model code; the training stages'
+persisted runs must start over whenever what shaped them changed."""
 
 import json
 import os
@@ -34,10 +36,10 @@ def _merge(base, over):
     return base
 
 
-def _sh(cmd, cwd, env):
+def _sh(cmd, cwd, env, both=False):
     r = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, shell=True)
     assert r.returncode == 0, f"{cmd}\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
-    return r.stdout
+    return r.stdout + r.stderr if both else r.stdout
 
 
 @pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
@@ -60,10 +62,28 @@ def test_two_experiments_and_metrics_diff(tmp_path, repo_root):
     first = json.loads((repo / "metrics" / "eval_idm.json").read_text())
     assert set(first) == {"log_expert", "constant_velocity", "bc", "dt", "pidt"}
     _sh("git add -A && git commit -qm baseline", repo, env)
-    # Second experiment: a different return-to-go target for the learned policies.
-    _sh("dvc exp run -q -S policy.target_return=5 -S adapt.explore_target_return=5", repo, env)
+    # Experiment: another stage-one learning rate. Stage two's own train section
+    # (adapt.lr, ...) is unchanged, so only stage one's weights tell its persisted,
+    # finished run that it is stale: it must train again, not resume.
+    log = _sh("dvc exp run -S train.lr=0.01", repo, env, both=True)
+    assert "Running stage 'train_dt'" in log and "Running stage 'adapt'" in log
+    assert "models/stage_two/seed-0: starting over (stage_one changed)" in log, log[-3000:]
+    assert "adapt seed 0 round 1: trained steps 2-4" in log, log[-3000:]
     diff = json.loads(_sh("dvc metrics diff --json", repo, env))
     changed = {k for path in diff.values() for k in path}
     assert any(k.startswith("pidt.") for k in changed), diff
     assert not any(k.startswith("log_expert.") for k in changed), diff  # unaffected policies stay
     assert (repo / "reports" / "benchmark.md").exists()
+    # A one-line edit of the model code: DVC reruns both training stages (their
+    # deps changed) and their runs start over instead of resuming finished ones.
+    runs = ("stage_one/dt/seed-0", "stage_one/bc/seed-0", "stage_two/seed-0")
+    marker = lambda run: json.loads((repo / "models" / run / "run.json").read_text())
+    before = {run: marker(run) for run in runs}
+    dt_py = repo / "src" / "pidt" / "models" / "dt.py"
+    dt_py.write_text(dt_py.read_text() + "# an edit\n")
+    log = _sh("dvc repro adapt", repo, env, both=True)
+    for run in runs:
+        assert f"models/{run}: starting over (code changed)" in log, (run, log[-3000:])
+        after = marker(run)  # a new run directory, its fingerprint differing in the code hash only
+        assert after["code"] != before[run]["code"] and dict(after, code=None) == dict(before[run], code=None)
+    assert "resumed from step" not in log and "adapt seed 0 round 1: trained steps 2-4" in log, log[-3000:]

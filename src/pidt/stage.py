@@ -59,7 +59,10 @@ def stage_main(
         params = load_params(args.params)
     except (ConfigError, OSError) as exc:
         parser.exit(2, f"{parser.prog}: error: {args.params}: {exc}\n")
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    # force: a library imported by the stage script before this call may have
+    # installed a root handler at WARNING already (then basicConfig alone would
+    # do nothing, and the stage's INFO lines, e.g. why a run starts over, vanish).
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", force=True)
     # JAX logs its platform probing (e.g. "Unable to initialize backend 'tpu'") at INFO.
     for noisy in ("jax._src.xla_bridge", "absl"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
