@@ -12,7 +12,6 @@ data:
     #   validation: /data/womd/v1.2/validation_tfexample/*.tfrecord-*
     train: data/synth/train/*.tfrecord
     validation: data/synth/validation/*.tfrecord
-  max_num_objects: 128
   max_num_rg_points: 20000
   on_error: raise          # raise | skip (bad records are counted and skipped)
 

@@ -120,7 +120,7 @@ def test_wrong_type_names_key(tmp_path, text, key, expected):
         ("sim: {rollout_steps: 81}", "sim.rollout_steps", "1 <= value <= 80"),
         ("sim: {rollout_steps: 0}", "sim.rollout_steps", "1 <= value <= 80"),
         ("sim: {dynamics: {dt: 0}}", "sim.dynamics.dt", "0.0 < value <= 1.0"),
-        ("data: {max_num_objects: 129}", "data.max_num_objects", "1 <= value <= 128"),
+        ("data: {max_num_rg_points: 20001}", "data.max_num_rg_points", "1 <= value <= 20000"),
         ("reward: {overlap: 10}", "reward.overlap", "value <= 0.0"),
         ("synth: {seed: -1}", "synth.seed", "0 <= value"),
     ],

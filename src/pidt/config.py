@@ -113,9 +113,9 @@ class WomdFiles(Section):
 @dataclass(frozen=True)
 class Data(Section):
     womd: WomdFiles = field(default_factory=WomdFiles)
-    # Object rows and roadgraph points kept per scenario; the records hold
-    # 128 and 20000, so these can only cut down, never pad up.
-    max_num_objects: int = param(WOMD_MAX_OBJECTS, min=1, max=WOMD_MAX_OBJECTS)
+    # Roadgraph points kept per scenario; the records hold 20000, so this can
+    # only cut down, never pad up. (Every scenario keeps all 128 object rows:
+    # the simulator, observation and metrics index the SDC among them.)
     max_num_rg_points: int = param(WOMD_MAX_RG_POINTS, min=1, max=WOMD_MAX_RG_POINTS)
     # What a corrupt or malformed record does: stop the run, or be skipped
     # (and counted) so one bad shard does not kill a long job.
