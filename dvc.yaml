@@ -10,7 +10,7 @@ stages:
     cmd: python stages/synthesize.py
     deps:
       - stages/synthesize.py
-      - src/pidt/womd/synth.py
+      - src/pidt/womd/synth
       - src/pidt/womd/features.py
       - src/pidt/womd/tfrecord.py
     params:
