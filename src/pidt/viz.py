@@ -703,3 +703,148 @@ def save_worst(out_dir, scores: Sequence[float], scene: Callable[[int], dict], n
     with open(os.path.join(os.fspath(out_dir), "worst.json"), "w") as f:
         json.dump(out, f, indent=1)
     return out
+
+
+# ---------------------------------------------------------------------------
+# Synthetic vs real: a grid of scenes side by side
+
+
+def fit_view(scenario, size: int = 240, margin: float = 25.0, min_extent: float = 70.0) -> View:
+    """A square view around the SDC's logged path (all valid steps) plus `margin`."""
+    scene = _scene(scenario)
+    i, log = scene.sdc, scene.log
+    v = _np(log.valid)[i].astype(bool)
+    x, y = _np(log.x)[i][v].astype(float), _np(log.y)[i][v].astype(float)
+    if not v.any():
+        x, y = np.zeros(1), np.zeros(1)
+    extent = max(x.max() - x.min(), y.max() - y.min()) + 2 * margin
+    extent = max(extent, min_extent)
+    return View(float((x.max() + x.min()) / 2), float((y.max() + y.min()) / 2),
+                extent / size, size, size)
+
+
+def _behaviour_label(scenario) -> str:
+    """"turn 87 deg, stopped 31 %": the SDC's heading change from t = 10 to its
+    last valid step and the share of its valid steps below 0.5 m/s."""
+    scene = _scene(scenario)
+    i, log = scene.sdc, scene.log
+    v = _np(log.valid)[i].astype(bool)
+    if not v.any():
+        return ""
+    yaw = _np(log.yaw)[i].astype(float)
+    last = int(np.flatnonzero(v)[-1])
+    turn = abs(math.degrees((yaw[last] - yaw[INIT_STEPS - 1] + math.pi) % (2 * math.pi) - math.pi))
+    speed = np.hypot(_np(log.vel_x)[i], _np(log.vel_y)[i])[v]
+    return f"turn {turn:.0f} deg, stopped {100 * np.mean(speed < 0.5):.0f}%"
+
+
+def scene_panel(scenario, size: int = 240, title: Optional[str] = None) -> np.ndarray:
+    """One panel: the map, the agents at t = 10 and the SDC's logged path from
+    t = 10 on (purple), in a view fitted to that path."""
+    scene = _scene(scenario)
+    i, log = scene.sdc, scene.log
+    steps = np.arange(INIT_STEPS - 1, scene.num_steps)
+    xy = np.stack([_np(log.x)[i, steps], _np(log.y)[i, steps]], -1).astype(float)
+    xy[~_np(log.valid)[i, steps].astype(bool)] = np.nan
+    label = _behaviour_label(scenario)
+    text = f"{title}  {label}" if title else label
+    img, _ = render_array(scenario, sim_xy=xy, steps=steps, t=INIT_STEPS - 1,
+                          view=fit_view(scenario, size), title=text, label=True)
+    # The label's "t=10" is implied by the caption; keep the frame as drawn.
+    return img
+
+
+def render_comparison(path, left: Sequence, right: Sequence, *, columns: int = 3,
+                      panel: int = 240, headers=("synthetic", "real WOMD"),
+                      names: Optional[Sequence[Sequence[str]]] = None, colors: int = 64) -> str:
+    """Writes a PNG: the `left` scenarios in a grid of `columns` on the left,
+    the `right` ones on the right, a header over each; palette-quantised to
+    `colors` colours to stay small.  Returns the path."""
+    from PIL import Image, ImageDraw
+
+    gap, head = 12, 22
+    groups = []
+    for k, scenarios in enumerate((left, right)):
+        panels = [scene_panel(sc, panel, names[k][j] if names else None)
+                  for j, sc in enumerate(scenarios)]
+        rows = -(-len(panels) // columns)
+        grid = np.full((rows * panel + (rows - 1) * 2, columns * panel + (columns - 1) * 2, 3),
+                       200, np.uint8)
+        for j, p in enumerate(panels):
+            r, c = divmod(j, columns)
+            grid[r * (panel + 2):r * (panel + 2) + panel, c * (panel + 2):c * (panel + 2) + panel] = p
+        groups.append(grid)
+    height = max(g.shape[0] for g in groups) + head
+    width = sum(g.shape[1] for g in groups) + gap
+    canvas = np.full((height, width, 3), 255, np.uint8)
+    x = 0
+    for g in groups:
+        canvas[head:head + g.shape[0], x:x + g.shape[1]] = g
+        x += g.shape[1] + gap
+    img = Image.fromarray(canvas)
+    draw = ImageDraw.Draw(img)
+    x = 0
+    for g, text in zip(groups, headers):
+        draw.text((x + 4, 4), text, fill=(0, 0, 0))
+        x += g.shape[1] + gap
+    _makedirs_for(path)
+    img.quantize(colors=colors, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(
+        path, format="PNG", optimize=True)
+    return os.fspath(path)
+
+
+def _synthetic_default(count: int):
+    """The first `count` scenarios of the default validation split (params.yaml's
+    `synth` section, or its defaults), generated in memory."""
+    from pidt.config import Params, load_params
+    from pidt.womd import parse_example, synth
+
+    p = load_params("params.yaml").synth if os.path.exists("params.yaml") else Params().synth
+    indices = synth.split_indices("validation", min(count, p.num_validation))
+    return [parse_example(synth.generate(p.seed, i), f"synth:{p.seed}:{i}", k)
+            for k, i in enumerate(indices)]
+
+
+def _evenly(items: list, count: int) -> list:
+    if len(items) <= count:
+        return items
+    return [items[int(round(k))] for k in np.linspace(0, len(items) - 1, count)]
+
+
+def main(argv=None) -> int:
+    """`python -m pidt.viz synth-vs-real`: the comparison grid of docs/data.md."""
+    import argparse
+
+    from pidt.womd import read_scenarios
+
+    parser = argparse.ArgumentParser(prog="python -m pidt.viz", description=main.__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    cmp = sub.add_parser("synth-vs-real", help="12 synthetic and 12 real scenes side by side")
+    here = os.path.dirname(os.path.abspath(__file__))
+    repo = os.path.dirname(os.path.dirname(here))
+    cmp.add_argument("--real", default=os.path.join(repo, "..", "shared", "data", "womd",
+                                                    "*.tfrecord"),
+                     help="glob of real WOMD tf.Example files (default: ../shared/data/womd)")
+    cmp.add_argument("--synth", default=None,
+                     help="glob of synthetic files (default: the default validation split, "
+                          "generated in memory)")
+    cmp.add_argument("--count", type=int, default=12, help="scenes per side")
+    cmp.add_argument("--out", default=os.path.join(repo, "docs", "synth_vs_real.png"))
+    args = parser.parse_args(argv)
+    if args.count < 1:
+        parser.error("--count must be >= 1")
+    try:
+        real = _evenly(list(read_scenarios(args.real)), args.count)
+    except FileNotFoundError as e:
+        print(f"pidt.viz synth-vs-real: --real: {e}", file=__import__("sys").stderr)
+        return 2
+    syn = (_evenly(list(read_scenarios(args.synth)), args.count) if args.synth
+           else _synthetic_default(args.count))
+    names = [[p.scenario_id[-6:] for p in syn], [p.scenario_id[-6:] for p in real]]
+    out = render_comparison(args.out, syn, real, names=names)
+    print(f"wrote {out} ({os.path.getsize(out) / 1e3:.0f} kB)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

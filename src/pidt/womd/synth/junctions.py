@@ -308,7 +308,8 @@ def _network(rng, layouts, rows: int = 1, main_lanes=None, controls=None,
         n_opp = n_main if rng.random() < 0.8 else max(1, n_main - 1 + int(rng.integers(0, 2)))
         median = rng.uniform(2.8, 3.4) if n_main >= 2 and rng.random() < 0.3 else 0.0
         main = _section(rng, n_main, n_opp, width, shoulder, rng.uniform(8.5, 13.5), median)
-        ends = (rng.uniform(90, 160), rng.uniform(90, 160))
+        reach = (120.0, 190.0) if len(layouts) == 1 else (90.0, 160.0)  # lone junctions see further
+        ends = (rng.uniform(*reach), rng.uniform(*reach))
         p_n, p_s = park(0.5), park(0.5)
         first_node.append(len(m.nodes))
         for j, layout in enumerate(row_layouts[r]):
@@ -338,12 +339,12 @@ def _network(rng, layouts, rows: int = 1, main_lanes=None, controls=None,
             arms = [east]
             if "N" in layout:
                 arms.append(Arm(np.pi / 2 + skew, cross, gap_y / 2 if linked_n else
-                                rng.uniform(90, 150), offset / 2, shared=linked_n,
+                                rng.uniform(*reach), offset / 2, shared=linked_n,
                                 parking_out=pk_e, parking_in=pk_w))
             arms.append(west)
             if "S" in layout:
                 arms.append(Arm(3 * np.pi / 2 + skew, cross, gap_y / 2 if linked_s else
-                                rng.uniform(90, 150), offset / 2, shared=linked_s,
+                                rng.uniform(*reach), offset / 2, shared=linked_s,
                                 parking_out=pk_w, parking_in=pk_e))
             if len(arms) == 2:
                 control = "none"
@@ -460,14 +461,14 @@ def map_junction3(rng) -> Map:
 
 
 def map_corridor(rng) -> Map:
-    count = int(rng.choice([2, 3, 3, 4]))
+    count = int(rng.choice([2, 2, 3, 3, 4]))
     layouts = [str(rng.choice(["NS", "NS", "N", "S"])) for _ in range(count)]
     return _network(rng, layouts)
 
 
 def map_grid(rng) -> Map:
     """Two parallel main roads joined by two or three cross streets."""
-    count = int(rng.choice([2, 3]))
+    count = int(rng.choice([2, 2, 3]))
     layouts = [str(rng.choice(["NS", "N"])) for _ in range(count)]
     return _network(rng, layouts, rows=2, kind="grid")
 

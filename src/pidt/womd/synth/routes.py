@@ -23,8 +23,8 @@ from pidt.womd.synth.maps import Map
 PATH_DS = 0.25  # m between samples of a vehicle's path
 LATERAL_ACCEL = 2.2  # m/s^2 design lateral acceleration in bends
 BRAKE = 1.5  # m/s^2 comfortable braking ahead of a bend
-WANDER_AMPLITUDE = (0.03, 0.15)  # m, lane-keeping wander per component
-WANDER_WAVELENGTH = (25.0, 90.0)  # m
+WANDER_AMPLITUDE = (0.04, 0.15)  # m, lane-keeping wander per component
+WANDER_WAVELENGTH = (18.0, 60.0)  # m
 
 
 @dataclasses.dataclass

@@ -46,6 +46,7 @@ STOP_SHARE_TURNING = 0.25
 STOP_SHARE_OTHER = 0.13
 MAX_TRIES = 8
 TURN_DEG, STOP_SPEED, STOP_FRACTION = 45.0, 0.5, 0.2
+SDC_LANE_CHANGE = 0.45  # of the SDCs that neither turn nor stop (where a lane is beside)
 # Map kinds for SDCs that must meet a junction, and for the others.
 SDC_ROUTE = 450.0  # m: the SDC's route, long enough for its path samples
 SPAWN_RADIUS = 110.0  # m from the SDC's start: traffic beyond it is never seen
@@ -62,6 +63,7 @@ class Scene:
     map: Map
     sdc_route: list  # lane indices the SDC drives along (a walk in the lane graph)
     sdc_start: float  # its arc length on that route at t = 0
+    sdc_changes: list  # [(step, route)]: its new route from each lane change on
     x: np.ndarray  # [O, T] object logs; row 0 is the SDC
     y: np.ndarray
     yaw: np.ndarray
@@ -104,6 +106,7 @@ class Plan:
     offsets: dict  # node -> signal cycle offset (s)
     wait: float = 1.5
     queue: int = 0  # stopped vehicles placed ahead of the SDC
+    change_at: float = -1.0  # s: a lane change (where the road has a lane beside)
 
 
 def _approaches(m: Map):
@@ -156,7 +159,7 @@ def plan_sdc(m: Map, rng, turn: bool, stop: bool, desired: float) -> Plan | None
     offsets, wait, queue = {}, float(rng.uniform(0.5, 1.5)), 0
     if stop:
         if turn and cn.control == SIGNAL:  # waiting at the line for its phase
-            d, v = rng.uniform(1.0, 3.0), 0.0
+            d, v = rng.uniform(0.9, 1.3), 0.0  # its front 1.0-1.4 m before the line
         elif turn:  # about to stop at the sign
             d = rng.uniform(1.5, 8.0)
             v = min(desired * rng.uniform(0.2, 0.6), math.sqrt(2 * 2.0 * max(d - 2.5, 0.0)))
@@ -171,8 +174,9 @@ def plan_sdc(m: Map, rng, turn: bool, stop: bool, desired: float) -> Plan | None
         else:
             wait = float(rng.uniform(1.5, 3.0) if turn else rng.uniform(3.0, 8.0))
     else:
-        d = rng.uniform(6.0, 45.0)
         v = desired * rng.uniform(0.6, 1.0)
+        # A turn starts within ~3.5 s, so it is well under way by the end.
+        d = rng.uniform(5.0, max(8.0, 3.5 * v)) if turn else rng.uniform(6.0, 45.0)
         if cn.control == SIGNAL:
             t_arr = d / max(0.8 * v, 3.0)
             offsets[cn.node] = _green_offset(m, cn.signal, max(t_arr - 2.0, 0.0), t_arr + 3.0,
@@ -507,12 +511,15 @@ def _attempt(rng, kind, turn, stop):
     lights = light_schedule(m, offsets)
     traffic = Traffic(m, rng, lights)
     sdc_path = make_path(m, plan.route, wander(rng))
+    if not (turn or stop) and rng.random() < SDC_LANE_CHANGE:
+        plan.change_at = float(rng.uniform(0.5, 5.0))
     traffic.add(Vehicle(plan.s, plan.v, "sdc", sdc_len, sdc_w, rng.uniform(1.5, 1.8),
-                        min(desired, m.lanes[plan.lane].speed * 1.05), sdc_path, plan.wait))
+                        min(desired, m.lanes[plan.lane].speed * 1.05), sdc_path, plan.wait,
+                        plan.change_at))
     populate(m, rng, traffic, plan, lights)
     logs, valid, length, width, height, kind_arr = traffic.run()
     types = np.where(kind_arr == "cyclist", CYCLIST, VEHICLE)
-    return m, plan, lights, logs, valid, length, width, height, types
+    return m, plan, lights, logs, valid, length, width, height, types, traffic.sdc_routes
 
 
 def build_scene(seed: int, index: int, kind: str | None = None) -> Scene:
@@ -524,8 +531,8 @@ def build_scene(seed: int, index: int, kind: str | None = None) -> Scene:
         turn = stop = False
     for attempt in range(MAX_TRIES):
         rng = np.random.default_rng([int(seed), int(index), attempt, 0x5EED])
-        m, plan, lights, logs, valid, length, width, height, types = _attempt(rng, kind, turn,
-                                                                             stop)
+        m, plan, lights, logs, valid, length, width, height, types, changes = _attempt(
+            rng, kind, turn, stop)
         speed = np.hypot(logs["vx"][0], logs["vy"][0])
         ok = valid[0].all()
         if ok and sdc_behaviour(logs["yaw"][0], speed) == (turn, stop):
@@ -547,5 +554,5 @@ def build_scene(seed: int, index: int, kind: str | None = None) -> Scene:
     valid = valid & ((x - x[:1]) ** 2 + (y - y[:1]) ** 2 < sensor ** 2)
     keep = drop_overlapping(x, y, yaw, valid, length, width, 0) & valid.any(axis=1)
     k = np.nonzero(keep)[0]
-    return Scene(m, plan.route, plan.s, x[k], y[k], yaw[k], vx[k], vy[k], valid[k], length[k],
+    return Scene(m, plan.route, plan.s, changes, x[k], y[k], yaw[k], vx[k], vy[k], valid[k], length[k],
                  width[k], height[k], types[k], lights, (turn, stop), attempt + 1)

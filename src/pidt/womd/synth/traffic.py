@@ -35,6 +35,7 @@ CONTROL_CODE = {NONE: 0, SIGNAL: 1, STOP: 2, YIELD: 3}
 MAX_CONTROLS = 6  # junction connectors tracked per path
 PRIORITY_WINDOW = 4.0  # s: a main-road vehicle this close blocks a stop / yield
 LINE_BRAKE = 2.0  # m/s^2: braking towards a stop line
+SDC_AHEAD = 250.0  # m: extra route the SDC takes on after a lane change
 
 
 def cycle_length(m: Map, ni: int) -> float:
@@ -93,12 +94,14 @@ class Vehicle:
     desired: float
     path: Path
     wait: float = 1.5  # s at a stop sign
+    change_at: float = -1.0  # s: the SDC's planned lane change (from then on when free)
 
 
 class Traffic:
     def __init__(self, m: Map, rng, lights: np.ndarray):
         self.m, self.rng, self.lights = m, rng, lights
         self.vehicles: list = []
+        self.sdc_routes: list = []  # (step, route) of each SDC lane change
 
     def add(self, vehicle: Vehicle):
         self.vehicles.append(vehicle)
@@ -113,6 +116,7 @@ class Traffic:
         s, v = col("s"), col("v")
         length, width, height, desired = col("length"), col("width"), col("height"), col("desired")
         wait = col("wait")
+        change_at = col("change_at")
         kind = np.array([x.kind for x in veh])
         is_sdc = kind == "sdc"
         cyclist = kind == "cyclist"
@@ -122,7 +126,8 @@ class Traffic:
         b_comf, s0 = 2.5, 2.0
         root_ab = 2 * np.sqrt(a_max * b_comf)
         # Room for the longest path, and for paths taken on at a lane change.
-        pmax = max(x.path.xy.shape[0] for x in veh) + int((ROUTE_AHEAD + 150.0) / PATH_DS)
+        pmax = max(x.path.xy.shape[0] for x in veh) + int((ROUTE_AHEAD + SDC_AHEAD + 150.0)
+                                                          / PATH_DS)
         kmax = 10
         pxyh = np.zeros((nv, pmax, 3))  # x, y, heading along each path
         pv = np.zeros((nv, pmax))
@@ -295,7 +300,7 @@ class Traffic:
                 hold |= sign & ~released
 
             # IDM behind the leader; at a line to stop at (and for the SDC its
-            # path's end) brake towards v = sqrt(2 b d), d the distance left, so
+            # path's end) no faster than v = sqrt(2 b d), d the distance left, so
             # vehicles stop at the line rather than creeping up to it.
             s_lead = s0 + np.maximum(0.0, v * headway + v * (v - v_lead) / root_ab)
             inter = np.where(gap < 1e9, s_lead / np.maximum(gap, 0.1), 0.0)
@@ -303,9 +308,13 @@ class Traffic:
             left_m = np.fmin(np.where(hold, to_line - 1.0, np.inf), goal - s)
             bind = left_m < 1e9
             if bind.any():
-                v_line = np.sqrt(2 * LINE_BRAKE * np.maximum(left_m, 0.0))
-                acc = np.where(bind, np.minimum(acc, (v_line - v) * 2.0), acc)
-                acc = np.where(left_m < 0.05, np.minimum(acc, -v / DT), acc)
+                # Never above the comfortable profile; once above it, the exact
+                # deceleration that stops at the line.
+                room = np.maximum(left_m, 0.0)
+                v_line = np.sqrt(2 * LINE_BRAKE * room)
+                acc = np.where(bind, np.minimum(acc, (v_line - v) / DT), acc)
+                exact = -v * v / (2 * np.maximum(room, 0.05))
+                acc = np.where(bind & (v > v_line), np.minimum(acc, exact), acc)
             acc = np.clip(acc, ACCEL_MIN, a_max)
             v_new = np.maximum(v + acc * DT, 0.0)
             s = s + DT * 0.5 * (v + v_new)
@@ -313,13 +322,21 @@ class Traffic:
             cooldown -= DT
 
             # Lane changes (rare; a Python loop over the few candidates).
-            cand = np.nonzero(active & ~is_sdc & ~cyclist & (lc_origin < 0) & (cooldown <= 0)
-                              & (v > 6.0) & lanes_straight[lane])[0]
+            sdc_turn = (change_at >= 0) & (time >= change_at) & (time < change_at + 3.0)
+            cand = np.nonzero(active & (~is_sdc | sdc_turn) & ~cyclist & (lc_origin < 0)
+                              & (cooldown <= 0) & (v > 4.0) & lanes_straight[lane])[0]
             for i in cand:
                 ln = m.lanes[lane[i]]
-                slow_lead = np.isfinite(gap[i]) and gap[i] < 40 and v_lead[i] < desired[i] - 2.0
-                if not (slow_lead and rng.random() < 0.3) and rng.random() > 0.004:
+                if is_sdc[i]:
+                    if not (ln.left >= 0 or ln.right >= 0):
+                        continue
+                elif v[i] <= 6.0:
                     continue
+                else:
+                    slow_lead = (np.isfinite(gap[i]) and gap[i] < 40
+                                 and v_lead[i] < desired[i] - 2.0)
+                    if not (slow_lead and rng.random() < 0.3) and rng.random() > 0.004:
+                        continue
                 options = [o for o in (ln.left, ln.right) if o >= 0]
                 if not options:
                     continue
@@ -338,10 +355,14 @@ class Traffic:
                     along < max(12.0, 1.2 * v[i]) + length[i])
                 if near.any():
                     continue
-                route = random_route(m, target, rng, s=s_t)
+                route = random_route(m, target, rng, s=s_t + (SDC_AHEAD if is_sdc[i] else 0.0))
                 if sum(m.lanes[k].length for k in route) / PATH_DS > pmax - 2:
                     continue
                 path = make_path(m, route, wander(rng))
+                if is_sdc[i]:
+                    self.sdc_routes.append((t + 1, route))
+                    change_at[i] = -1.0
+                    goal[i] = path.length - 12.0
                 set_path(i, path)
                 nxt[i], committed[i], released[i], timer[i] = 0, False, False, 0.0
                 load_controls()
