@@ -182,3 +182,36 @@ def test_save_worst(tmp_path, sc, sdc):
     assert res[1]["png"].endswith("01_d_e.png")
     assert json.loads((tmp_path / "worst" / "worst.json").read_text()) == res
     assert viz.worst_indices(scores, 3, higher_is_worse=False) == [0, 3, 2]
+
+
+def test_synth_vs_real_grid(tmp_path, official_file, official_scenario, capsys):
+    """`python -m pidt.viz synth-vs-real`: panels fitted to each SDC's path,
+    synthetic on the left, real on the right, the SDC drawn where its view
+    maps it; a missing real glob is one clear line and status 2."""
+    from pidt.womd import parse_example, synth
+
+    panel = 160
+    real = official_scenario
+    fake = parse_example(synth.generate(0, 2), "synth", 0)
+    for p in (real, fake):
+        view = viz.fit_view(p, panel)
+        log, i = p.scenario.log_trajectory, int(np.argmax(p.scenario.object_metadata.is_sdc))
+        col, row = viz.world_to_pixel(view, log.x[i][log.valid[i]], log.y[i][log.valid[i]])
+        assert (col >= 0).all() and (col <= panel).all() and (row >= 0).all() and (row <= panel).all()
+    out = viz.render_comparison(tmp_path / "grid.png", [fake], [real], columns=1, panel=panel)
+    img = np.asarray(Image.open(out).convert("RGB"))
+    assert img.shape[1] == 2 * panel + 12 and img.shape[0] == panel + 22
+    head = 22
+    for k, p in enumerate((fake, real)):
+        half = img[head:head + panel, k * (panel + 12):k * (panel + 12) + panel]
+        view = viz.fit_view(p, panel)
+        log, i = p.scenario.log_trajectory, int(np.argmax(p.scenario.object_metadata.is_sdc))
+        col, row = viz.world_to_pixel(view, log.x[i, 10], log.y[i, 10])
+        c, r = _centroid(_sdc_mask(half))
+        assert abs(c - col) < 4 and abs(r - row) < 4, (k, c, col, r, row)
+    rc = viz.main(["synth-vs-real", "--real", str(official_file), "--count", "2",
+                   "--out", str(tmp_path / "cli.png")])
+    assert rc == 0 and (tmp_path / "cli.png").stat().st_size < 400_000
+    assert viz.main(["synth-vs-real", "--real", str(tmp_path / "none*.tfrecord"),
+                     "--out", str(tmp_path / "x.png")]) == 2
+    assert "--real" in capsys.readouterr().err

@@ -758,8 +758,8 @@ def render_comparison(path, left: Sequence, right: Sequence, *, columns: int = 3
                       panel: int = 240, headers=("synthetic", "real WOMD"),
                       names: Optional[Sequence[Sequence[str]]] = None, colors: int = 64) -> str:
     """Writes a PNG: the `left` scenarios in a grid of `columns` on the left,
-    the `right` ones on the right, a header over each; palette-quantised to
-    `colors` colours to stay small.  Returns the path."""
+    the `right` ones on the right, a header over each; palette-quantised (the
+    drawing colours exact, `colors` adaptive ones) to stay small.  Returns the path."""
     from PIL import Image, ImageDraw
 
     gap, head = 12, 22
@@ -788,8 +788,8 @@ def render_comparison(path, left: Sequence, right: Sequence, *, columns: int = 3
         draw.text((x + 4, 4), text, fill=(0, 0, 0))
         x += g.shape[1] + gap
     _makedirs_for(path)
-    img.quantize(colors=colors, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(
-        path, format="PNG", optimize=True)
+    # The GIF palette: exact drawing colours, an adaptive rest, the SDC's pink kept.
+    _gif_frames([img], adaptive_colors=colors)[0].save(path, format="PNG", optimize=True)
     return os.fspath(path)
 
 

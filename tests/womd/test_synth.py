@@ -207,3 +207,83 @@ def test_stage_writes_both_splits(repo_root, tmp_path):
     run = subprocess.run([sys.executable, str(repo_root / "stages" / "synthesize.py"),
                           "--params", str(bad)], cwd=tmp_path, capture_output=True, text=True)
     assert run.returncode == 2 and "synth.num_validation" in run.stderr
+
+
+# ---------------------------------------------------------------------------
+# The scene mix (issue 14): WOMD's turns, stops and map density
+
+
+@pytest.fixture(scope="module")
+def sample_stats(parsed):
+    from pidt.womd.synth import stats
+
+    return [stats.scenario_stats(p.scenario) for p in parsed]
+
+
+def test_turn_and_stop_shares_like_womd(sample_stats):
+    from pidt.womd.synth import stats
+
+    turn = np.mean([s["turn_deg"] > 45 for s in sample_stats])
+    turn20 = np.mean([s["turn_deg"] > 20 for s in sample_stats])
+    stopped = np.mean([s["stopped_fraction"] > 0.2 for s in sample_stats])
+    assert 0.25 <= turn <= 0.40 and abs(turn - stats.REAL_TURN_SHARE) <= 0.10, turn
+    assert turn20 >= turn
+    assert abs(stopped - stats.REAL_STOP_SHARE) <= 0.10, stopped
+    # Junction-dense maps: nearly every scene has crossing lanes.
+    assert np.mean([s["junction"] for s in sample_stats]) > 0.85
+
+
+def test_sample_matches_real_womd(sample_stats, womd_dir):
+    """Every row of the comparison (benchmarks/compare_synth_real.py) within
+    issue 14's bar for this 100-scenario sample, and the real shares the
+    sample test holds to are the real files' shares."""
+    from pidt.womd.synth import stats
+
+    real = stats.summarize([stats.scenario_stats(p.scenario)
+                            for p in womd.read_scenarios(str(womd_dir / "*.tfrecord"))])
+    syn = stats.summarize(sample_stats)
+    failed = {k: (real[k], syn[k]) for k in real if not stats.accepted(k, real[k], syn[k])}
+    assert not failed, failed
+    assert abs(real["SDC heading change > 45 deg (share)"]["share"]
+               - stats.REAL_TURN_SHARE) < 0.01
+    assert abs(real["SDC stopped in > 20 % of steps (share)"]["share"]
+               - stats.REAL_STOP_SHARE) < 0.01
+
+
+def test_acceptance_rule():
+    from pidt.womd.synth import stats
+
+    name = "SDC heading change > 45 deg (share)"
+    real = {"share": 0.30, "n": 53}
+    assert stats.accepted(name, real, {"share": 0.38, "n": 64})
+    assert not stats.accepted(name, real, {"share": 0.22, "n": 64})  # within 0.10, below 0.25
+    assert not stats.accepted("scenes with a junction (share)", {"share": 0.96},
+                              {"share": 0.85})
+    real = {"median": 5.0, "p10": 1.0, "p25": 3.0, "p75": 8.0, "p90": 16.0}
+    assert stats.accepted("SDC mean speed (m/s)", real, {"median": 7.9})
+    assert not stats.accepted("SDC mean speed (m/s)", real, {"median": 8.1})
+
+
+def test_writer_matches_protobuf():
+    for index in (0, 7):
+        values = synth.record_values(synth.build_scene(3, index), 3, index)
+        assert synth.serialize(values) == synth.serialize_protobuf(values)
+
+
+def test_lane_graph_continuations():
+    """The SDC's route is a walk in the lane graph, and `continuations` lists
+    every legal route from a lane: the raw material of WOMD path samples."""
+    scene = synth.build_scene(0, 2, "junction4")
+    m, route = scene.map, scene.sdc_route
+    assert all(b in m.lanes[a].successors for a, b in zip(route[:-1], route[1:]))
+    approach = next(i for i, ln in enumerate(m.lanes) if not ln.connector
+                    and len(ln.successors) > 1)
+    routes = synth.continuations(m, approach, 120.0)
+    firsts = {r[1] for r in routes}
+    assert firsts == set(m.lanes[approach].successors)  # one per movement at least
+    for r in routes:
+        assert r[0] == approach
+        assert all(b in m.lanes[a].successors for a, b in zip(r[:-1], r[1:]))
+        length = sum(m.lanes[k].length for k in r)
+        assert length >= 120.0 or not m.lanes[r[-1]].successors
+    assert {m.lanes[r[1]].movement for r in routes} >= {"S"}

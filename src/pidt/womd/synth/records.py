@@ -175,6 +175,18 @@ def _varints(a: np.ndarray) -> bytes:
     a = a.astype(np.int64)
     if a.size and a.min() >= 0 and a.max() < 128:
         return a.astype(np.uint8).tobytes()
+    # Padding: a tail of -1 (empty object rows, unused roadgraph points).
+    tail = int(np.argmax(a[::-1] != -1)) if a.size and (a != -1).any() else a.size
+    if tail:
+        return _varints_body(a[:a.size - tail]) + _MINUS_ONE.tobytes() * tail
+    return _varints_body(a)
+
+
+def _varints_body(a: np.ndarray) -> bytes:
+    if not a.size:
+        return b""
+    if a.min() >= 0 and a.max() < 128:
+        return a.astype(np.uint8).tobytes()
     neg = a < 0
     u = a.view(np.uint64)
     nbytes = np.ones(a.shape[0], np.int64)

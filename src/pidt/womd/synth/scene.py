@@ -267,13 +267,14 @@ def populate(m: Map, rng, traffic: Traffic, plan: Plan, lights):
 
     freeway = m.kind == "merge"  # fast traffic: denser, and it comes from further
     sparse = m.kind == "curved"  # a lone road: no cross traffic to fill the view
-    radius = SPAWN_RADIUS * (1.5 if freeway else 1.0)
+    radius = SPAWN_RADIUS * (2.0 if freeway else 1.0)
 
     def near(lane, s):
         xy = m.lanes[lane].curve.xy
         p = xy[min(max(int(s / SPACING), 0), xy.shape[0] - 1)]
         return (p[0] - here[0]) ** 2 + (p[1] - here[1]) ** 2 < radius ** 2
-    density = rng.uniform(0.6, 1.2) if freeway or sparse else rng.uniform(0.15, 0.8)
+    density = (rng.uniform(0.9, 1.6) if freeway else rng.uniform(0.6, 1.2) if sparse
+               else rng.uniform(0.15, 0.8))
     cyclist_p = 0.0 if m.kind == "merge" else rng.choice([0.0, 0.0, 0.08])
     queue_p = rng.uniform(0.3, 0.9)
 

@@ -22,6 +22,12 @@ import numpy as np
 
 CURRENT = 10
 
+# Measured on the 53 real WOMD scenarios in ../shared/data/womd (docs/data.md):
+# the shares a synthetic sample is held to without the real files at hand
+# (tests/womd/test_synth.py checks them against the files when present).
+REAL_TURN_SHARE = 0.30  # SDC heading change > 45 degrees
+REAL_STOP_SHARE = 0.17  # SDC stopped in > 20 % of its steps
+
 # name -> (key in scenario_stats, threshold for a share row or None)
 ROWS = {
     "SDC heading change > 45 deg (share)": ("turn_deg", 45.0),

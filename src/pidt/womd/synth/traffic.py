@@ -36,6 +36,7 @@ MAX_CONTROLS = 6  # junction connectors tracked per path
 PRIORITY_WINDOW = 4.0  # s: a main-road vehicle this close blocks a stop / yield
 LINE_BRAKE = 2.0  # m/s^2: braking towards a stop line
 SDC_AHEAD = 250.0  # m: extra route the SDC takes on after a lane change
+LANE_CHANGE_EVERY = 5  # steps between looks for a lane change
 
 
 def cycle_length(m: Map, ni: int) -> float:
@@ -129,7 +130,7 @@ class Traffic:
         pmax = max(x.path.xy.shape[0] for x in veh) + int((ROUTE_AHEAD + SDC_AHEAD + 150.0)
                                                           / PATH_DS)
         kmax = 10
-        pxyh = np.zeros((nv, pmax, 3))  # x, y, heading along each path
+        pxyh = np.zeros((nv, pmax, 4))  # x, y, cos and sin of the heading along each path
         pv = np.zeros((nv, pmax))
         plen = np.zeros(nv)
         seg_start = np.full((nv, kmax), np.inf)
@@ -145,8 +146,9 @@ class Traffic:
 
         def set_path(i, path: Path):
             n = path.xy.shape[0]
-            pxyh[i, :n, :2], pxyh[i, :n, 2], pv[i, :n] = path.xy, path.h, path.vmax
-            pxyh[i, n:, :2], pxyh[i, n:, 2], pv[i, n:] = path.xy[-1], path.h[-1], path.vmax[-1]
+            pxyh[i, :n, :2], pv[i, :n] = path.xy, path.vmax
+            pxyh[i, :n, 2], pxyh[i, :n, 3] = np.cos(path.h), np.sin(path.h)
+            pxyh[i, n:], pv[i, n:] = pxyh[i, n - 1], path.vmax[-1]
             plen[i] = path.length
             k = min(len(path.lanes), kmax)
             seg_start[i] = np.inf
@@ -212,15 +214,19 @@ class Traffic:
             w = (f - i0)[:, None]
             a0 = pxyh[rows, i0]
             p = a0 + (pxyh[rows, i0 + 1] - a0) * w
-            head = p[:, 2]
-            ch, sh = np.cos(head), np.sin(head)
+            # Interpolated (cos, sin) of the heading: within 1e-6 of unit length
+            # at 0.25 m samples; the yaw below is exactly their angle.
+            ch, sh = p[:, 2], p[:, 3]
             if changes:
                 px, py = p[:, 0] - d * sh, p[:, 1] + d * ch
                 vx, vy = v * ch - dd * sh, v * sh + dd * ch
             else:
                 px, py, vx, vy = p[:, 0], p[:, 1], v * ch, v * sh
             out["x"][t], out["y"][t], out["vx"][t], out["vy"][t] = px, py, vx, vy
-            out["yaw"][t] = np.where(v > 1e-6, np.arctan2(vy, vx), head)
+            yaw = np.arctan2(sh, ch)
+            if changes:  # the lateral rate turns the velocity off the path heading
+                yaw = np.where((v > 1e-6) | (dd != 0), np.arctan2(vy, vx), yaw)
+            out["yaw"][t] = yaw
             valid[t] = active
             if t == NUM_STEPS - 1:
                 break
@@ -322,6 +328,8 @@ class Traffic:
             cooldown -= DT
 
             # Lane changes (rare; a Python loop over the few candidates).
+            if t % LANE_CHANGE_EVERY:
+                continue
             sdc_turn = (change_at >= 0) & (time >= change_at) & (time < change_at + 3.0)
             cand = np.nonzero(active & (~is_sdc | sdc_turn) & ~cyclist & (lc_origin < 0)
                               & (cooldown <= 0) & (v > 4.0) & lanes_straight[lane])[0]
@@ -335,7 +343,7 @@ class Traffic:
                 else:
                     slow_lead = (np.isfinite(gap[i]) and gap[i] < 40
                                  and v_lead[i] < desired[i] - 2.0)
-                    if not (slow_lead and rng.random() < 0.3) and rng.random() > 0.004:
+                    if not (slow_lead and rng.random() < 0.8) and rng.random() > 0.02:
                         continue
                 options = [o for o in (ln.left, ln.right) if o >= 0]
                 if not options:
