@@ -1,9 +1,12 @@
 """Synthesize: procedurally generated WOMD-format scenarios -> data/synth/{train,validation}/*.tfrecord.
 
-Roads, junctions with traffic lights and merges, IDM traffic, pedestrians,
-cyclists and parked cars, written as tf.Example records with every key of
-the real WOMD files (pidt.womd.synth).  Same `synth` parameters ->
-byte-identical files; train and validation use disjoint generator seeds.
+Urban maps dense with junctions (4-way, T, skewed, offset, multi-lane;
+signals, all-way and two-way stops), SDCs that turn at a junction in about a
+third of the scenarios and stop at red lights, stop signs and queues in about
+a sixth, IDM traffic, parked cars, pedestrians and cyclists, written as
+tf.Example records with every key of the real WOMD files
+(pidt.womd.synth, docs/data.md).  Same `synth` parameters -> byte-identical
+files; train and validation use disjoint generator seeds.
 """
 
 from pathlib import Path

@@ -24,6 +24,9 @@ Pixel convention (`View`, `world_to_pixel`): the image is ``height`` rows by
 coordinates with (0, 0) the top-left corner of the top-left pixel, so the world
 point lies in pixel ``image[int(row), int(col)]``; +x is right, +y is up.
 
+`python -m pidt.viz synth-vs-real` (`render_comparison`) draws synthetic and
+real scenes side by side for docs/data.md (docs/viz.md).
+
 Colours (``COLORS``): lane centres light grey, road lines ochre, road edges
 black, crosswalks green-grey hatching, stop signs red dots; vehicles blue,
 pedestrians green, cyclists cyan, others brown; the SDC in ``SDC_COLOR`` (a

@@ -32,9 +32,14 @@ Everything is a function of (seed, index): `generate(seed, index)` returns
 the same bytes every time.
 """
 
-from pidt.womd.synth.maps import MAP_KINDS, Map, build_map  # noqa: F401
-from pidt.womd.synth.records import (NUM_RG_POINTS, RECORD_SPEC, VALIDATION_OFFSET,  # noqa: F401
-                                     generate, generate_many, record_values, scenario_id,
-                                     serialize, serialize_protobuf, split_indices, write_split)
-from pidt.womd.synth.routes import continuations  # noqa: F401
-from pidt.womd.synth.scene import Scene, build_scene, drop_overlapping, sdc_behaviour  # noqa: F401
+from pidt.womd.synth.maps import MAP_KINDS, Map, build_map
+from pidt.womd.synth.records import (NUM_RG_POINTS, RECORD_SPEC, VALIDATION_OFFSET, generate,
+                                     generate_many, record_values, scenario_id, serialize,
+                                     serialize_protobuf, split_indices, write_split)
+from pidt.womd.synth.routes import continuations
+from pidt.womd.synth.scene import Scene, build_scene, drop_overlapping, sdc_behaviour
+
+__all__ = ["MAP_KINDS", "Map", "build_map", "NUM_RG_POINTS", "RECORD_SPEC", "VALIDATION_OFFSET",
+           "generate", "generate_many", "record_values", "scenario_id", "serialize",
+           "serialize_protobuf", "split_indices", "write_split", "continuations", "Scene",
+           "build_scene", "drop_overlapping", "sdc_behaviour"]

@@ -40,6 +40,14 @@ def wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def solve2(c0, c1, rhs):
+    """(a, b) with a * c0 + b * c1 = rhs for 2-vectors (Cramer's rule)."""
+    det = c0[0] * c1[1] - c0[1] * c1[0]
+    if abs(det) < 1e-12:
+        raise np.linalg.LinAlgError("parallel lines")
+    return ((rhs[0] * c1[1] - rhs[1] * c1[0]) / det, (c0[0] * rhs[1] - c0[1] * rhs[0]) / det)
+
+
 @dataclasses.dataclass
 class Curve:
     xy: np.ndarray  # [n, 2] float64
@@ -114,7 +122,7 @@ def fillet(p_in, h_in, p_out, h_out, radius) -> Curve:
         return line(p_in, h_in, float(np.dot(p_out - p_in, unit(h_in))))
     u_in, u_out = unit(h_in), unit(h_out)
     # Intersection p_in + a u_in = p_out - b u_out.
-    a, b = np.linalg.solve(np.stack([u_in, u_out], axis=1), p_out - p_in)
+    a, b = solve2(u_in, u_out, p_out - p_in)
     tangent = radius * math.tan(abs(phi) / 2)
     l1, l2 = a - tangent, b - tangent
     if l1 < -1e-6 or l2 < -1e-6:
@@ -134,8 +142,7 @@ def max_fillet_radius(p_in, h_in, p_out, h_out) -> float:
     """The largest radius `fillet` accepts for these two rays."""
     p_in, p_out = np.asarray(p_in, float), np.asarray(p_out, float)
     phi = float(wrap(h_out - h_in))
-    m = np.stack([unit(h_in), unit(h_out)], axis=1)
-    a, b = np.linalg.solve(m, p_out - p_in)
+    a, b = solve2(unit(h_in), unit(h_out), p_out - p_in)
     return min(a, b) / math.tan(abs(phi) / 2)
 
 

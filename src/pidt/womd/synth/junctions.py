@@ -35,9 +35,9 @@ import math
 
 import numpy as np
 
-from pidt.womd.synth.curves import (Curve, arc, fillet, join, left, line, max_fillet_radius,
-                                    profile, segment, shifted, unit, wrap)
-from pidt.womd.synth.maps import (CROSSWALK, DOUBLE_YELLOW, EDGE_BOUNDARY, LANE_SURFACE, NONE,
+from pidt.womd.synth.curves import (Curve, arc, fillet, join, left, line, max_fillet_radius, profile,
+                                    segment, shifted, solve2, unit, wrap)
+from pidt.womd.synth.maps import (DOUBLE_YELLOW, EDGE_BOUNDARY, LANE_SURFACE, NONE,
                                   SIGNAL, SOLID_WHITE, STOP, STOP_SIGN, YIELD, BROKEN_WHITE,
                                   BROKEN_DOUBLE_YELLOW, SOLID_YELLOW, PASSING_YELLOW, Kerb, Lane,
                                   Lot, Map, Node, Section, Signal, add_road, crosswalk)
@@ -99,7 +99,7 @@ def plan_node(node: Node, kerb_radius: float, min_r: float = 8.0):
             continue  # the straight side of a T: no corner
         la, lb = a.sec.kerb_offset(False), b.sec.kerb_offset(True)
         rhs = (b.origin(c) + lb * left(b.angle)) - (a.origin(c) + la * left(a.angle))
-        ta, tb = np.linalg.solve(np.stack([unit(a.angle), -unit(b.angle)], axis=1), rhs)
+        ta, tb = solve2(unit(a.angle), -unit(b.angle), rhs)
         phi = wrap(b.angle - a.angle - np.pi)
         tan = kerb_radius * math.tan(abs(phi) / 2)
         a.tangent_in, b.tangent_out = ta + tan, tb + tan

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import struct
 from typing import Iterable
 
 import numpy as np
@@ -24,7 +23,7 @@ from pidt.womd import features as F
 from pidt.womd.synth.curves import Curve, wrap
 from pidt.womd.synth.maps import Map, SIGNAL
 from pidt.womd.synth.scene import VEHICLE, Scene, build_scene
-from pidt.womd.synth.traffic import GREEN, NUM_STEPS, YELLOW
+from pidt.womd.synth.traffic import NUM_STEPS
 
 NUM_OBJECTS = F.NUM_OBJECTS
 NUM_LIGHTS = F.NUM_TRAFFIC_LIGHTS

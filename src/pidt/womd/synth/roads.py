@@ -13,8 +13,8 @@ import numpy as np
 
 from pidt.womd.synth.curves import Curve, arc, join, line, unit
 from pidt.womd.synth.maps import (BROKEN_WHITE, EDGE_BOUNDARY, EDGE_MEDIAN, LANE_FREEWAY,
-                                  LANE_SURFACE, SOLID_WHITE, SOLID_YELLOW, Kerb, Lane, Map,
-                                  Section, add_road, set_neighbours)
+                                  SOLID_WHITE, SOLID_YELLOW, Kerb, Lane, Map, add_road,
+                                  set_neighbours)
 from pidt.womd.synth.junctions import _section
 
 

@@ -33,8 +33,8 @@ import numpy as np
 from pidt.womd.synth.curves import SPACING, left, unit, wrap
 from pidt.womd.synth.maps import LANE_SURFACE, MAP_KINDS, NONE, SIGNAL, STOP, YIELD, Map, build_map
 from pidt.womd.synth.routes import PATH_DS, make_path, random_route, wander
-from pidt.womd.synth.traffic import (DT, GREEN, NUM_STEPS, RED, Traffic, Vehicle, controls,
-                                     cycle_length, light_schedule, row_green_windows)
+from pidt.womd.synth.traffic import (DT, GREEN, NUM_STEPS, Traffic, Vehicle, cycle_length,
+                                     light_schedule, row_green_windows)
 
 VEHICLE, PEDESTRIAN, CYCLIST = 1, 2, 3
 CURRENT = 10  # WOMD's current step
