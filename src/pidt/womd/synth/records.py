@@ -278,6 +278,12 @@ def record_values(scene: Scene, seed: int, index: int) -> dict:
     rng = np.random.default_rng([int(seed), int(index), 0x5EC0])
     m = scene.map
     base = int(rng.integers(1, 200))
+    # World frame: a random rotation and offset, as WOMD's coordinates are
+    # (drawn first, so it does not depend on how many objects there are).
+    theta = rng.uniform(-np.pi, np.pi)
+    rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    shift = rng.uniform(-6000, 6000, 2)
+    z0 = rng.uniform(-60, 60)
     for i, lane in enumerate(m.lanes):
         lane.id = base + i
     sdc = 0
@@ -291,12 +297,6 @@ def record_values(scene: Scene, seed: int, index: int) -> dict:
     rows.insert(sdc_row, sdc)
     rows = np.asarray(rows)
     n = rows.shape[0]
-
-    # World frame: a random rotation and offset, as WOMD's coordinates are.
-    theta = rng.uniform(-np.pi, np.pi)
-    rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
-    shift = rng.uniform(-6000, 6000, 2)
-    z0 = rng.uniform(-60, 60)
 
     def full(value, dtype=np.float64):
         return np.full((NUM_OBJECTS, NUM_STEPS), value, dtype)
