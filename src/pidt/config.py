@@ -364,6 +364,102 @@ class Adapt(Section):
 
 
 @dataclass(frozen=True)
+class Intention(Section):
+    # The SDC's intention class from its logged trajectory between the current
+    # step and its last valid one, with the thresholds of WOMD's trajectory
+    # types (docs/metrics.md): stationary if both end speeds are below
+    # stationary_speed and it moved less than stationary_displacement_m;
+    # straight if the heading changed by less than straight_heading_deg
+    # (lane changes included); a turn ending more than uturn_behind_m behind
+    # its start (along the start heading) is a U-turn; otherwise left or right.
+    stationary_speed: float = param(2.0, min=0.0)  # m/s
+    stationary_displacement_m: float = param(5.0, min=0.0)
+    straight_heading_deg: float = param(30.0, gt=0.0, lt=180.0)
+    uturn_behind_m: float = param(5.0, min=0.0)
+
+
+@dataclass(frozen=True)
+class Comfort(Section):
+    # nuPlan's comfort bounds on the SDC's motion; derivatives are least-
+    # squares slopes over `window` steps (nuPlan filters with Savitzky-Golay),
+    # so a single 10 Hz action change is not read as an impulse.
+    min_lon_accel: float = param(-4.05, max=0.0)  # m/s^2
+    max_lon_accel: float = param(2.40, min=0.0)  # m/s^2
+    max_lat_accel: float = param(4.89, min=0.0)  # m/s^2
+    max_lon_jerk: float = param(4.13, min=0.0)  # m/s^3
+    max_yaw_rate: float = param(0.95, min=0.0)  # rad/s
+    max_yaw_accel: float = param(1.93, min=0.0)  # rad/s^2
+    window: int = param(5, min=3)  # steps (odd)
+
+    def _validate(self, prefix: str) -> None:
+        if self.window % 2 == 0:
+            raise ConfigError(f"{_join(prefix, 'window')}: {self.window} is even; allowed: an odd number >= 3")
+
+
+@dataclass(frozen=True)
+class ScoreWeights(Section):
+    # Weights of the soft terms of the aggregate score (nuPlan's: progress 5,
+    # time to collision 5, comfort 2; its speed-limit term has no data here).
+    progress: float = param(5.0, min=0.0)
+    ttc: float = param(5.0, min=0.0)
+    comfort: float = param(2.0, min=0.0)
+
+    def _validate(self, prefix: str) -> None:
+        if self.progress + self.ttc + self.comfort <= 0:
+            raise ConfigError(f"{_join(prefix, 'progress')}: the score weights sum to 0; allowed: a positive sum")
+
+
+@dataclass(frozen=True)
+class FieldMetrics(Section):
+    # The metrics other Waymax-based benchmarks report (pidt.fieldmetrics,
+    # docs/metrics.md); the paper reports none of them.
+    # Arrival rate AR_x (LatentDriver): route progress above x at some step
+    # with no off-road and no collision in the episode; also their mean.
+    arrival_thresholds: tuple[float, ...] = param((0.75, 0.8, 0.85, 0.9, 0.95), nonempty=True)
+    # Below this speed an object counts as stationary (at-fault rule), and
+    # the SDC as standing (it is then never at fault and has no TTC).
+    moving_speed: float = param(0.5, min=0.0)  # m/s
+    # The SDC's front (rear) zone: this share of its length at the end it
+    # moves toward (away from); a contact there is its fault (not its fault).
+    fault_zone: float = param(0.25, gt=0.0, max=0.5)
+    # Time to collision under constant velocities, with objects ahead of the
+    # SDC; a step counts as unsafe below the bound (nuPlan: 0.95 s); the
+    # per-scenario minimum is capped at the horizon.
+    ttc_bound_s: float = param(0.95, gt=0.0)
+    ttc_horizon_s: float = param(3.0, gt=0.0)
+    # Red-light running: the SDC's front crosses the stop point of a light
+    # whose state is stop (or arrow stop) within this distance across the
+    # lane, and the lane it then follows (nearest over the next steps) is
+    # that light's.
+    red_light_lateral_m: float = param(2.0, gt=0.0)
+    red_light_follow_steps: int = param(20, min=1)
+    # Driving-direction compliance (nuPlan): the SDC's motion along the
+    # direction of its nearest lane (within direction_lane_radius_m) summed
+    # over direction_window_steps; the most it goes against it scores 1 below
+    # direction_ok_m, 0.5 below direction_bad_m, else 0.
+    direction_window_steps: int = param(10, min=1)
+    direction_lane_radius_m: float = param(4.0, gt=0.0)
+    direction_ok_m: float = param(2.0, min=0.0)
+    direction_bad_m: float = param(6.0, min=0.0)
+    # "Making progress" (nuPlan): route progress of at least this ratio.
+    min_progress: float = param(0.2, min=0.0)
+    intention: Intention = field(default_factory=Intention)
+    comfort: Comfort = field(default_factory=Comfort)
+    score: ScoreWeights = field(default_factory=ScoreWeights)
+
+    def _validate(self, prefix: str) -> None:
+        if not all(0.0 < x <= 2.0 for x in self.arrival_thresholds):
+            raise ConfigError(f"{_join(prefix, 'arrival_thresholds')}: {list(self.arrival_thresholds)}; "
+                              "allowed: progress ratios in (0, 2]")
+        if len({round(100 * x) for x in self.arrival_thresholds}) != len(self.arrival_thresholds):
+            raise ConfigError(f"{_join(prefix, 'arrival_thresholds')}: two thresholds round to the same "
+                              "percentage (they name the metrics arrival_<percent>)")
+        if self.direction_bad_m < self.direction_ok_m:
+            raise ConfigError(f"{_join(prefix, 'direction_bad_m')}: {self.direction_bad_m} < direction_ok_m "
+                              f"{self.direction_ok_m}; allowed: direction_bad_m >= direction_ok_m")
+
+
+@dataclass(frozen=True)
 class Evaluate(Section):
     # Training seeds: every learned policy is trained once per seed and
     # reported as mean +- std (paper: 3 seeds).
@@ -374,6 +470,8 @@ class Evaluate(Section):
     # trained, or the packed bfloat16 / int8 copies the batch-1 controller
     # deploys (pidt.policy.Controller), to see their closed-loop effect.
     precision: Literal["float32", "bfloat16", "int8"] = "float32"
+    # The metrics other benchmarks report, beside the paper's (reports/benchmark.md).
+    field_metrics: FieldMetrics = field(default_factory=FieldMetrics)
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,8 @@
 Frozen pytrees of arrays (numpy on the host, jax.Array inside jit), with the
 conventions of Waymax: objects on the leading axis, time on the last axis.
 Shapes use O = object slots (128), T = log steps (91), N = roadgraph points,
-L = traffic lights (16).  A batch dimension, when present, comes first.
+L = traffic lights (16), P = SDC route paths (45) of K points (800).  A batch
+dimension, when present, comes first.
 """
 
 from __future__ import annotations
@@ -100,13 +101,42 @@ class TrafficLights:
 
 
 @struct.dataclass
+class Paths:
+    """The SDC's route paths (WOMD `path_samples/*`, Waymax `datatypes.Paths`):
+    polylines along the lanes the SDC can drive from its start, each flagged
+    whether it follows the logged route.  Waymax's route metrics
+    (sdc_progression, sdc_off_route, sdc_wrongway) read them."""
+
+    x: Array  # [..., P, K] float32
+    y: Array  # [..., P, K] float32
+    z: Array  # [..., P, K] float32
+    ids: Array  # [..., P, K] int32: roadgraph lane id of each point
+    valid: Array  # [..., P, K] bool
+    arc_length: Array  # [..., P, K] float32: metres from the path's first point
+    on_route: Array  # [..., P, 1] bool: the path follows the logged route
+
+    @property
+    def num_paths(self) -> int:
+        return self.x.shape[-2]
+
+    @property
+    def num_points(self) -> int:
+        return self.x.shape[-1]
+
+
+@struct.dataclass
 class Scenario:
-    """One logged scenario as the simulator consumes it."""
+    """One logged scenario as the simulator consumes it.
+
+    sdc_paths: the SDC's route paths where the record has them (synthetic
+    scenarios, WOMD >= 1.3.1), else None (public WOMD v1.2: route progress is
+    then measured along the logged SDC path)."""
 
     log_trajectory: Trajectory
     object_metadata: ObjectMetadata
     roadgraph_points: RoadgraphPoints
     log_traffic_light: TrafficLights
+    sdc_paths: Paths | None = None
 
     @property
     def num_objects(self) -> int:

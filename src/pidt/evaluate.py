@@ -7,9 +7,18 @@ Per scenario (SDC only, steps t0+1 .. t0+80, i.e. the simulated states):
   kinematic_infeasibility  1 if any transition exceeds the bicycle bounds
   failure        collision or offroad
   ade            mean distance to its logged position over steps where both are valid
-  route_progress SDC progress along its logged path at the last step (docs/sim.md)
+  route_progress SDC route progress at the last step: Waymax's sdc_progression
+                 where the scenario has route paths, else along its logged path
+                 (docs/sim.md); route_paths says which (1 = paths)
 plus the matching step rates.  Rates in the reports are the share of
 scenarios (in %), as Waymax's benchmark reports episodes with an event.
+
+With `field_metrics` (a pidt.config.FieldMetrics, the default) the metrics
+other benchmarks report are added per scenario (pidt.fieldmetrics,
+docs/metrics.md): route (sdc_progression, off_route, wrong_way), arrival
+rates, red-light running, at-fault collision, time to collision, comfort,
+driving-direction compliance, the aggregate score, and the SDC's intention
+class (`aggregate_by_intention`).
 """
 
 from __future__ import annotations
@@ -21,7 +30,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pidt.config import FieldMetrics
 from pidt.expert import edge_table_size, others_actor
+from pidt.fieldmetrics import CLASSES, NOT_PERCENT, field_summary
 from pidt.sim import agents
 from pidt.sim.rollout import object_metrics_over_time, rollout
 from pidt.sim.state import reset
@@ -63,7 +74,7 @@ def scenario_summary(m: dict, sdc_valid) -> dict:
 
 @functools.lru_cache(maxsize=32)
 def _compiled(actor_builder: ActorBuilder, others: str, init_steps: int, num_steps: int, max_edge: int,
-              keep_paths: bool):
+              keep_paths: bool, field_metrics: FieldMetrics | None = None):
     def run(scenario, policy_params):
         state = reset(scenario, max_edge, init_steps)
         actor = agents.combine(actor_builder(policy_params), others_actor(others))
@@ -72,6 +83,8 @@ def _compiled(actor_builder: ActorBuilder, others: str, init_steps: int, num_ste
         m = object_metrics_over_time(out.final_state, sdc, out.timesteps, EVAL_METRICS, init_steps)
         traj = out.final_state.sim_trajectory
         res = scenario_summary(m, traj.valid[sdc, out.timesteps])
+        if field_metrics is not None:
+            res.update(field_summary(out.final_state, sdc, out.timesteps, m, res, field_metrics, init_steps))
         if keep_paths:
             res["sdc_xy"] = jnp.stack([traj.x[sdc, out.timesteps], traj.y[sdc, out.timesteps]], -1)
             res["overlap_steps"] = m["overlap"].value
@@ -82,16 +95,18 @@ def _compiled(actor_builder: ActorBuilder, others: str, init_steps: int, num_ste
 
 
 def evaluate_batch(actor_builder: ActorBuilder, policy_params, batch_scenario, *, others: str,
-                   init_steps: int = 11, num_steps: int = 80, keep_paths: bool = False) -> dict:
-    """Per-scenario results (numpy [B]) for one batched Scenario."""
+                   init_steps: int = 11, num_steps: int = 80, keep_paths: bool = False,
+                   field_metrics: FieldMetrics | None = FieldMetrics()) -> dict:
+    """Per-scenario results (numpy [B]) for one batched Scenario; field_metrics=None
+    leaves out the field metrics (the paper's metrics only)."""
     fn = _compiled(actor_builder, others, init_steps, num_steps,
-                   edge_table_size(batch_scenario.roadgraph_points), keep_paths)
+                   edge_table_size(batch_scenario.roadgraph_points), keep_paths, field_metrics)
     return jax.tree_util.tree_map(np.asarray, fn(batch_scenario, policy_params))
 
 
 def evaluate_scenarios(actor_builder: ActorBuilder, policy_params, parsed: list, *, others: str,
                        batch_size: int = 8, init_steps: int = 11, num_steps: int = 80,
-                       keep_paths: bool = False) -> dict:
+                       keep_paths: bool = False, field_metrics: FieldMetrics | None = FieldMetrics()) -> dict:
     """Runs every scenario (list of ParsedScenario); returns arrays [num_scenarios]."""
     from pidt.womd.reader import stack_scenarios
 
@@ -100,21 +115,43 @@ def evaluate_scenarios(actor_builder: ActorBuilder, policy_params, parsed: list,
         chunk = parsed[i:i + batch_size]
         padded = chunk + [chunk[-1]] * (batch_size - len(chunk))
         res = evaluate_batch(actor_builder, policy_params, stack_scenarios([p.scenario for p in padded]),
-                             others=others, init_steps=init_steps, num_steps=num_steps, keep_paths=keep_paths)
+                             others=others, init_steps=init_steps, num_steps=num_steps, keep_paths=keep_paths,
+                             field_metrics=field_metrics)
         parts.append({k: v[:len(chunk)] for k, v in res.items()})
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def aggregate(per_scenario: dict) -> dict:
-    """Scenario means: event rates in %, ADE in m, route progress in %."""
-    pct = ("offroad", "collision", "kinematic_infeasibility", "failure", "offroad_step_rate",
-           "collision_step_rate")
+# Per-scenario arrays that are not metrics to average.
+_NOT_METRICS = ("intention", "sdc_xy", "overlap_steps", "offroad_steps")
+_NOT_PERCENT = ("ade", "final_displacement") + NOT_PERCENT
+
+
+def metric_keys(per_scenario: dict) -> list:
+    """The metrics of a result, in order: the paper's (SCENARIO_KEYS), then the field metrics."""
+    rest = [k for k in per_scenario if k not in SCENARIO_KEYS and k not in _NOT_METRICS]
+    return [k for k in SCENARIO_KEYS if k in per_scenario] + rest
+
+
+def aggregate(per_scenario: dict, mask=None) -> dict:
+    """Scenario means (of the scenarios in `mask`, default all): event rates and
+    shares in %, ADE / displacement in m, route progress in %, min TTC in s;
+    NaN entries (e.g. route metrics without route paths) are left out."""
     out = {}
-    for k in SCENARIO_KEYS:
+    for k in metric_keys(per_scenario):
         v = np.asarray(per_scenario[k], np.float64)
+        if mask is not None:
+            v = v[np.asarray(mask, bool)]
         mean = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
-        out[k] = 100.0 * mean if k in pct or k == "route_progress" else mean
+        out[k] = mean if k in _NOT_PERCENT else 100.0 * mean
     return out
+
+
+def aggregate_by_intention(per_scenario: dict) -> dict:
+    """{class: {"num_scenarios": n, metric: mean}} for every intention class
+    (pidt.fieldmetrics.CLASSES) with at least one scenario."""
+    cls = np.asarray(per_scenario["intention"])
+    return {name: {"num_scenarios": int((cls == c).sum()), **aggregate(per_scenario, cls == c)}
+            for c, name in enumerate(CLASSES) if (cls == c).any()}
 
 
 def mean_std(runs: list[dict]) -> dict:

@@ -101,18 +101,35 @@ def iter_shard(path) -> Iterator[tuple[str, bytes]]:
 
 
 def flatten_pytree(tree: Any, prefix: str = "") -> dict[str, np.ndarray]:
-    """Flattens nested flax.struct dataclasses into {"a.b": array} in field order."""
+    """Flattens nested flax.struct dataclasses into {"a.b": array} in field order.
+    An optional sub-dataclass that is None (e.g. a scenario without route
+    paths) writes no arrays."""
     import dataclasses
 
     out: dict[str, np.ndarray] = {}
     for f in dataclasses.fields(tree):
         value = getattr(tree, f.name)
         key = f"{prefix}{f.name}"
+        if value is None:
+            continue
         if dataclasses.is_dataclass(value):
             out.update(flatten_pytree(value, key + "."))
         else:
             out[key] = np.asarray(value)
     return out
+
+
+def _optional_dataclass(tp):
+    """The dataclass X of an `X | None` hint, else None."""
+    import dataclasses
+    import typing
+
+    args = typing.get_args(tp)
+    if type(None) in args:
+        rest = [a for a in args if a is not type(None)]
+        if len(rest) == 1 and dataclasses.is_dataclass(rest[0]):
+            return rest[0]
+    return None
 
 
 def unflatten_pytree(cls: type, arrays: Mapping[str, np.ndarray], prefix: str = "", where: str = "record") -> Any:
@@ -124,7 +141,11 @@ def unflatten_pytree(cls: type, arrays: Mapping[str, np.ndarray], prefix: str = 
     for f in dataclasses.fields(cls):
         key = f"{prefix}{f.name}"
         tp = hints[f.name]
-        if dataclasses.is_dataclass(tp):
+        optional = _optional_dataclass(tp)
+        if optional is not None:  # absent from the record: None
+            present = any(name.startswith(key + ".") for name in arrays)
+            kwargs[f.name] = unflatten_pytree(optional, arrays, key + ".", where) if present else None
+        elif dataclasses.is_dataclass(tp):
             kwargs[f.name] = unflatten_pytree(tp, arrays, key + ".", where)
         else:
             if key not in arrays:

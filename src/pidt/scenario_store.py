@@ -4,7 +4,10 @@ The extract stage writes `data/scenarios/{train,validation}/shard-*.array_record
 with one record per scenario (layout: pidt.records, kind "scenario", version
 SCENARIO_VERSION; arrays are the fields of pidt.datatypes.Scenario under their
 dotted names, e.g. "log_trajectory.x", exactly as pidt.womd's reader returns
-them; meta holds scenario_id, source file and record index).
+them, "sdc_paths.*" only for scenarios with route paths; meta holds
+scenario_id, source file and record index).
+
+Versions: 1 (no route paths), 2 (+ the optional sdc_paths.* arrays).
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from pidt import records
 from pidt.womd.reader import ParsedScenario
 
 SCENARIO_KIND = "scenario"
-SCENARIO_VERSION = 1
+SCENARIO_VERSION = 2
 
 
 def in_subset(scenario_id: str, fraction: float) -> bool:

@@ -101,3 +101,18 @@ def one_vs_all_overlap(corners, yaw, i):
     a = _intervals_overlap(mine_own.min(-2)[None], mine_own.max(-2)[None], in_i.min(-2), in_i.max(-2)).all(-1)
     b = _intervals_overlap(own.min(-2), own.max(-2), i_in.min(-2), i_in.max(-2)).all(-1)
     return a & b
+
+
+def probes_vs_all_overlap(corners, yaw, i, probes):
+    """Boxes with box i's heading (probes [Z, 4, 2], e.g. parts of box i)
+    against every box: [Z, O] bool, the separating-axis test of
+    `one_vs_all_overlap` with the projections of the O boxes shared by all
+    probes."""
+    in_i = _project(corners, yaw[i])  # [O, 4, 2]: every box in i's (= the probes') frame
+    own = _project(corners, yaw[:, None])  # [O, 4, 2]: each box in its own frame
+    probe_own = _project(probes, yaw[i])  # [Z, 4, 2]
+    probe_in = _project(probes[:, None], yaw[None, :, None])  # [Z, O, 4, 2]: probes in every frame
+    a = _intervals_overlap(probe_own.min(-2)[:, None], probe_own.max(-2)[:, None],
+                           in_i.min(-2)[None], in_i.max(-2)[None]).all(-1)
+    b = _intervals_overlap(own.min(-2)[None], own.max(-2)[None], probe_in.min(-2), probe_in.max(-2)).all(-1)
+    return a & b

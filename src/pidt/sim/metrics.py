@@ -1,6 +1,8 @@
 """Per-object metrics of the state at its current timestep, as in Waymax.
 
-Each metric returns MetricResult(value [O] float32, valid [O] bool).  Rates in
+Each metric returns MetricResult(value [O] float32, valid [O] bool).  Waymax's
+route metrics (sdc_progression, sdc_off_route, sdc_wrongway) live in
+pidt.sim.route and are registered here under their Waymax names.  Rates in
 reports are means of `value` over entries where `valid` is true; for offroad
 the caller also masks with object validity (Waymax's offroad flag is always
 true, a quirk kept here; `strict=True` masks it).
@@ -58,15 +60,23 @@ def _squared_distances(e, qx, qy, qz, idx):
 
 
 def nearest_edge(state: SimState, qx, qy, qz):
-    """Index [Q] of the nearest road-edge slot for each query point.
+    """Index [Q] of the nearest road-edge slot for each query point (`nearest_point`
+    on the state's road-edge table)."""
+    return nearest_point(state.road_edges, qx, qy, qz)
+
+
+def nearest_point(e, qx, qy, qz, settle_empty: bool = True):
+    """Index [Q] of the nearest valid slot of table `e` (a RoadEdges or
+    state.PointTable) for each query point, z differences stretched by 2.
 
     Identical to an argmin over every slot (ties go to the lowest slot), with
     a fraction of the work: exact distances are computed only in the
     CANDIDATE_CHUNKS chunks with the smallest lower bound.  A query is settled
     when the best distance found is below the next chunk's bound; the rest are
-    searched over every slot, UNSURE_BUDGET at a time.
+    searched over every slot, UNSURE_BUDGET at a time.  settle_empty=False
+    skips that search when the table has no valid slot (the index is then
+    meaningless; offroad keeps Waymax's fallback to slot 0).
     """
-    e = state.road_edges
     num_q = qx.shape[0]
     num_chunks = e.chunk_x.shape[0]
     k = min(CANDIDATE_CHUNKS, num_chunks)
@@ -101,6 +111,8 @@ def nearest_edge(state: SimState, qx, qy, qz):
     beyond = jnp.min(jnp.where(bound > kth[:, None], bound, jnp.inf), axis=-1)
     next_bound = jnp.where(tied, kth, beyond)
     unsure = ~(jnp.sqrt(best) < next_bound - _BOUND_MARGIN)
+    if not settle_empty:
+        unsure = unsure & e.valid.any()
 
     # Settle the unsure queries UNSURE_BUDGET at a time with the exhaustive
     # search; one pass almost always settles all of them, so the loop (which
@@ -247,15 +259,24 @@ def object_metrics(state: SimState, i, names=("overlap", "offroad", "log_diverge
         z = jnp.broadcast_to(state.sim_trajectory.z[i, t], (4,))
         dist = signed_distance_to_edges(state, corners[:, 0], corners[:, 1], z)
         out["offroad"] = MetricResult((dist > 0.0).any().astype(jnp.float32), jnp.asarray(True))
-    for name in ("log_divergence", "kinematic_infeasibility", "sdc_progress"):
+    row_metrics = {"log_divergence": log_divergence, "kinematic_infeasibility": kinematic_infeasibility,
+                   "sdc_progress": sdc_progress, **_route_table()}
+    for name, fn in row_metrics.items():
         if name in names:
-            r = {"log_divergence": log_divergence, "kinematic_infeasibility": kinematic_infeasibility,
-                 "sdc_progress": sdc_progress}[name](state)
+            r = fn(state)
             out[name] = MetricResult(r.value[i], r.valid[i])
     unknown = set(names) - set(out)
     if unknown:
         raise ValueError(f"unknown metrics {sorted(unknown)}")
     return {name: out[name] for name in names}
+
+
+def _route_table() -> dict:
+    """Waymax's route metrics (pidt.sim.route; they need state.sdc_paths)."""
+    from pidt.sim import route
+
+    return {"sdc_progression": route.sdc_progression, "sdc_off_route": route.sdc_off_route,
+            "sdc_wrongway": route.sdc_wrongway}
 
 
 def all_metrics(state: SimState, names=("overlap", "offroad", "log_divergence",
@@ -266,6 +287,7 @@ def all_metrics(state: SimState, names=("overlap", "offroad", "log_divergence",
         "log_divergence": log_divergence,
         "kinematic_infeasibility": kinematic_infeasibility,
         "sdc_progress": sdc_progress,
+        **_route_table(),
     }
     unknown = set(names) - set(table)
     if unknown:

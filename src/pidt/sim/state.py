@@ -65,6 +65,43 @@ EDGE_CHUNK = 32
 Z_STRETCH = 2.0  # offroad's nearest-point metric multiplies z differences by 2
 
 
+def chunk_bounds(x, y, z, valid):
+    """Bounding spheres (centre x, y, z, radius) [C] of consecutive chunks of
+    EDGE_CHUNK points [C * EDGE_CHUNK], in the metric with z stretched by
+    Z_STRETCH; radius -inf for a chunk without a valid point."""
+    chunks = lambda a: a.reshape(-1, EDGE_CHUNK)
+    cv = chunks(valid)
+    count = jnp.maximum(cv.sum(-1), 1)
+    mean = lambda a: jnp.where(cv, chunks(a), 0.0).sum(-1) / count
+    cx, cy, cz = mean(x), mean(y), mean(z)
+    dist = jnp.sqrt((chunks(x) - cx[:, None]) ** 2 + (chunks(y) - cy[:, None]) ** 2
+                    + ((chunks(z) - cz[:, None]) * Z_STRETCH) ** 2)
+    return cx, cy, cz, jnp.max(jnp.where(cv, dist, -jnp.inf), axis=-1)
+
+
+@struct.dataclass
+class PointTable:
+    """Points with chunk bounding spheres, for `metrics.nearest_point` (the
+    road-edge table's search, on any point set: e.g. route path samples)."""
+
+    x: jnp.ndarray  # [E], E a multiple of EDGE_CHUNK
+    y: jnp.ndarray
+    z: jnp.ndarray
+    valid: jnp.ndarray  # [E] bool
+    chunk_x: jnp.ndarray  # [E / EDGE_CHUNK]
+    chunk_y: jnp.ndarray
+    chunk_z: jnp.ndarray
+    chunk_radius: jnp.ndarray
+
+
+def point_table(x, y, z, valid) -> PointTable:
+    """A PointTable of points [N] in their order (padded with invalid slots to whole chunks)."""
+    pad = -x.shape[-1] % EDGE_CHUNK
+    grow = lambda a, fill: jnp.concatenate([a, jnp.full((pad,), fill, a.dtype)]) if pad else a
+    x, y, z, valid = grow(x, 0.0), grow(y, 0.0), grow(z, 0.0), grow(valid, False)
+    return PointTable(x, y, z, valid, *chunk_bounds(x, y, z, valid))
+
+
 def road_edges(rg: dt.RoadgraphPoints, max_points: int) -> RoadEdges:
     """Road-edge table with max_points slots (rounded up to whole chunks)."""
     size = -(-max(max_points, 1) // EDGE_CHUNK) * EDGE_CHUNK
@@ -80,14 +117,7 @@ def road_edges(rg: dt.RoadgraphPoints, max_points: int) -> RoadEdges:
     valid = edge[order] & in_range
     x, y, z = rg.x[order], rg.y[order], rg.z[order]
 
-    chunks = lambda a: a.reshape(-1, EDGE_CHUNK)
-    cv = chunks(valid)
-    count = jnp.maximum(cv.sum(-1), 1)
-    mean = lambda a: jnp.where(cv, chunks(a), 0.0).sum(-1) / count
-    cx, cy, cz = mean(x), mean(y), mean(z)
-    dist = jnp.sqrt((chunks(x) - cx[:, None]) ** 2 + (chunks(y) - cy[:, None]) ** 2
-                    + ((chunks(z) - cz[:, None]) * Z_STRETCH) ** 2)
-    radius = jnp.max(jnp.where(cv, dist, -jnp.inf), axis=-1)
+    cx, cy, cz, radius = chunk_bounds(x, y, z, valid)
     return RoadEdges(
         x=x, y=y, z=z,
         dir_x=rg.dir_x[order], dir_y=rg.dir_y[order],
@@ -107,6 +137,9 @@ class SimState:
     log_traffic_light: dt.TrafficLights  # [L, T]
     road_edges: RoadEdges  # [E]
     timestep: jnp.ndarray  # [] int32: index of the current step in the log
+    # The SDC's route paths [P, K] (Waymax's SimulatorState.sdc_paths), None
+    # when the scenario has none; the route metrics (pidt.sim.route) read them.
+    sdc_paths: dt.Paths | None = None
 
     @property
     def num_steps(self) -> int:
@@ -153,6 +186,7 @@ def reset(scenario: dt.Scenario, max_edge_points: int, init_steps: int = INIT_ST
         log_traffic_light=jax.tree_util.tree_map(jnp.asarray, scenario.log_traffic_light),
         road_edges=road_edges(rg, max(max_edge_points, 1)),
         timestep=jnp.asarray(init_steps - 1, jnp.int32),
+        sdc_paths=None if scenario.sdc_paths is None else jax.tree_util.tree_map(jnp.asarray, scenario.sdc_paths),
     )
 
 

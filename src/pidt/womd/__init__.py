@@ -4,6 +4,7 @@ from pidt.womd.reader import (  # noqa: F401
     ParsedScenario,
     ScenarioFormatError,
     SkipReport,
+    empty_paths,
     expand_paths,
     parse_example,
     read_scenarios,

@@ -70,3 +70,16 @@ def feature_spec() -> tuple[Feature, ...]:
 
 
 SCENARIO_ID_KEY = "scenario/id"
+
+# The SDC's route paths (WOMD >= 1.3.1; Waymax reads them with
+# include_sdc_paths=True): P paths of K points.  Lengths are per record: the
+# reader takes P from path_samples/on_route and K from the others; Waymax's
+# parse spec (and the synthetic generator) use 45 x 800.
+NUM_PATHS, NUM_PATH_POINTS = 45, 800
+PATH_KEYS = {  # key -> (kind, values per path point; on_route: per path)
+    "path_samples/xyz": ("float_list", 3),
+    "path_samples/valid": ("int64_list", 1),
+    "path_samples/id": ("int64_list", 1),
+    "path_samples/arc_length": ("float_list", 1),
+    "path_samples/on_route": ("int64_list", 0),
+}

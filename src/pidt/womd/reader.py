@@ -214,7 +214,49 @@ def parse_example(
     return ParsedScenario(
         scenario_id=scenario_id, source=source, index=index,
         scenario=dt.Scenario(log_trajectory=log, object_metadata=meta,
-                             roadgraph_points=roadgraph, log_traffic_light=traffic),
+                             roadgraph_points=roadgraph, log_traffic_light=traffic,
+                             sdc_paths=_paths(fields)),
+    )
+
+
+def _paths(fields: _Fields) -> dt.Paths | None:
+    """The record's `path_samples/*` as Paths [P, K], or None when it has none.
+
+    P is the length of path_samples/on_route and K follows from the other
+    keys, so any P x K reads (Waymax's spec: 45 x 800); a record with some
+    path keys but not all is an error naming the missing one."""
+    present = [k for k in F.PATH_KEYS if k in fields._features]
+    if not present:
+        return None
+    if len(present) < len(F.PATH_KEYS):
+        missing = next(k for k in F.PATH_KEYS if k not in present)
+        raise fields.error(missing, f"missing (the record has {', '.join(present)})")
+    raw = {}
+    for key, (kind, _) in F.PATH_KEYS.items():
+        value = fields._features[key]
+        got = value.WhichOneof("kind")
+        if got != kind:
+            raise fields.error(key, f"stored as {got}, expected {kind}")
+        raw[key] = np.asarray(getattr(value, kind).value, np.float32 if kind == "float_list" else np.int64)
+    num_paths = raw["path_samples/on_route"].shape[0]
+    if num_paths == 0:
+        raise fields.error("path_samples/on_route", "has no values (no paths)")
+    total = raw["path_samples/valid"].shape[0]
+    if total % num_paths:
+        raise fields.error("path_samples/valid", f"has {total} values, not a multiple of {num_paths} paths")
+    points = total // num_paths
+    for key, (_, per_point) in F.PATH_KEYS.items():
+        expected = num_paths * points * per_point if per_point else num_paths
+        if raw[key].shape[0] != expected:
+            raise fields.error(key, f"has {raw[key].shape[0]} values, expected {expected} "
+                                    f"({num_paths} paths x {points} points)")
+    xyz = raw["path_samples/xyz"].reshape(num_paths, points, 3)
+    return dt.Paths(
+        x=xyz[..., 0].copy(), y=xyz[..., 1].copy(), z=xyz[..., 2].copy(),
+        ids=raw["path_samples/id"].reshape(num_paths, points).astype(np.int32),
+        valid=raw["path_samples/valid"].reshape(num_paths, points) == 1,
+        arc_length=raw["path_samples/arc_length"].reshape(num_paths, points),
+        on_route=(raw["path_samples/on_route"] == 1).reshape(num_paths, 1),
     )
 
 
@@ -244,8 +286,45 @@ def read_scenarios(
                     report.skipped.append((path, index, str(e)))
 
 
+def empty_paths(num_paths: int = 1, num_points: int = 1) -> dt.Paths:
+    """Paths with no valid point: what a scenario without route paths gets
+    when it shares a batch with scenarios that have them."""
+    f = np.full((num_paths, num_points), -1.0, np.float32)
+    return dt.Paths(x=f, y=f.copy(), z=f.copy(), ids=np.full((num_paths, num_points), -1, np.int32),
+                    valid=np.zeros((num_paths, num_points), bool), arc_length=f.copy(),
+                    on_route=np.zeros((num_paths, 1), bool))
+
+
+def _pad_paths(p: dt.Paths | None, num_paths: int, num_points: int) -> dt.Paths:
+    if p is None:
+        return empty_paths(num_paths, num_points)
+    if (p.num_paths, p.num_points) == (num_paths, num_points):
+        return p
+    out = empty_paths(num_paths, num_points)
+
+    def put(dst, src):  # src [k, n] into the top-left corner of dst
+        dst = dst.copy()
+        dst[:src.shape[0], :src.shape[1]] = src
+        return dst
+
+    return dt.Paths(x=put(out.x, p.x), y=put(out.y, p.y), z=put(out.z, p.z), ids=put(out.ids, p.ids),
+                    valid=put(out.valid, p.valid), arc_length=put(out.arc_length, p.arc_length),
+                    on_route=put(out.on_route, p.on_route))
+
+
 def stack_scenarios(scenarios: Sequence[dt.Scenario]) -> dt.Scenario:
-    """Stacks scenarios (same roadgraph size) into one batched Scenario."""
+    """Stacks scenarios (same roadgraph size) into one batched Scenario.
+
+    Route paths: when some scenarios have them, every scenario's are padded
+    (invalid points) to the batch's largest P x K, and scenarios without get
+    paths with no valid point; when none has them, sdc_paths stays None."""
     import jax
 
+    paths = [s.sdc_paths for s in scenarios]
+    if any(p is not None for p in paths) and not all(
+            p is not None and (p.num_paths, p.num_points) == (paths[0].num_paths, paths[0].num_points)
+            for p in paths):
+        num_paths = max(p.num_paths for p in paths if p is not None)
+        num_points = max(p.num_points for p in paths if p is not None)
+        scenarios = [s.replace(sdc_paths=_pad_paths(p, num_paths, num_points)) for s, p in zip(scenarios, paths)]
     return jax.tree_util.tree_map(lambda *xs: np.stack(xs), *scenarios)

@@ -2,7 +2,9 @@
 
 The records have exactly the keys, lengths and value kinds of real WOMD
 tf.Example files (`RECORD_SPEC`): 128 object rows, 20000 roadgraph points
-(padded with -1 / invalid), 16 traffic-light slots.  The map is rotated and
+(padded with -1 / invalid), 16 traffic-light slots; and, as WOMD >= 1.3.1
+records do, the SDC's route paths `path_samples/*` (45 paths x 800 points,
+`paths`).  The map is rotated and
 shifted at random, as WOMD's coordinates are.  A map with more than 20000
 points keeps its polylines nearest the SDC.
 
@@ -22,6 +24,7 @@ import numpy as np
 from pidt.womd import features as F
 from pidt.womd.synth.curves import Curve, wrap
 from pidt.womd.synth.maps import Map, SIGNAL
+from pidt.womd.synth.paths import sdc_path_samples
 from pidt.womd.synth.scene import VEHICLE, Scene, build_scene
 from pidt.womd.synth.traffic import NUM_STEPS
 
@@ -37,10 +40,13 @@ FLOAT, INT, BYTES = "float_list", "int64_list", "bytes_list"
 
 
 def record_spec() -> dict:
-    """Every key of a real WOMD tf.Example record: key -> (kind, length)."""
+    """Every key of a real WOMD tf.Example record, plus the SDC route paths
+    of WOMD >= 1.3.1 (`path_samples/*`, 45 x 800): key -> (kind, length)."""
     spec = {f.key: (f.kind, f.length(NUM_RG_POINTS)) for f in F.feature_spec()}
     spec[F.SCENARIO_ID_KEY] = (BYTES, 1)
     spec["state/difficulty_level"] = (INT, NUM_OBJECTS)
+    for key, (kind, per_point) in F.PATH_KEYS.items():
+        spec[key] = (kind, F.NUM_PATHS * F.NUM_PATH_POINTS * per_point if per_point else F.NUM_PATHS)
     return spec
 
 
@@ -362,6 +368,17 @@ def record_values(scene: Scene, seed: int, index: int) -> dict:
     values["roadgraph_samples/type"] = rg_types
     values["roadgraph_samples/id"] = rg_ids
     values["roadgraph_samples/valid"] = rg_valid
+
+    ps = sdc_path_samples(m, [scene.sdc_route] + [r for _, r in scene.sdc_changes],
+                          (scene.x[sdc, 0], scene.y[sdc, 0]))
+    pxy = ps.xy @ rot.T + shift
+    pxyz = np.concatenate([pxy, np.full(ps.valid.shape + (1,), z0)], -1)
+    lane_ids = np.array([ln.id for ln in m.lanes] + [-1], np.int64)
+    values["path_samples/xyz"] = np.where(ps.valid[..., None], pxyz, -1.0)
+    values["path_samples/valid"] = ps.valid.astype(np.int64)
+    values["path_samples/id"] = np.where(ps.valid, lane_ids[ps.lane], -1)
+    values["path_samples/arc_length"] = ps.arc_length
+    values["path_samples/on_route"] = ps.on_route.astype(np.int64)
 
     tl_state, tl_valid, tl_ids, tl_pos = _traffic_lights(scene, rng, rot, shift, z0)
     begin = 0
