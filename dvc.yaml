@@ -168,6 +168,7 @@ stages:
       - src/pidt/episodes.py
       - src/pidt/evaluate.py
       - src/pidt/expert.py
+      - src/pidt/fieldmetrics
       - src/pidt/obs.py
       - src/pidt/obs_types.py
       - src/pidt/pipeline_eval.py

@@ -130,3 +130,33 @@ evaluate:                  # closed-loop evaluation (Tables II-III)
   batch_size: 8            # scenarios per jit(vmap) call
   worst_n: 3               # worst scenarios rendered to reports/worst
   precision: float32       # learned policies' weights: float32 | bfloat16 | int8 (deployed controller)
+  field_metrics:           # metrics other benchmarks report, beside the paper's (docs/metrics.md)
+    arrival_thresholds: [0.75, 0.8, 0.85, 0.9, 0.95]  # AR_x: progress > x, no off-road, no collision
+    moving_speed: 0.5      # m/s: slower counts as stationary (at-fault rule; no TTC for a standing SDC)
+    fault_zone: 0.25       # share of the SDC's length that is its front (rear) zone
+    ttc_bound_s: 0.95      # time to collision below this: an unsafe step (nuPlan)
+    ttc_horizon_s: 3.0     # cap of the per-scenario minimum TTC
+    red_light_lateral_m: 2.0    # crossing a stop point within this distance across the lane
+    red_light_follow_steps: 20  # steps after the crossing that decide which lane the SDC took
+    direction_window_steps: 10  # driving-direction compliance (nuPlan): 1 s windows
+    direction_lane_radius_m: 4.0
+    direction_ok_m: 2.0    # at most this far against the lane in a window: 1.0
+    direction_bad_m: 6.0   # below this: 0.5, else 0.0
+    min_progress: 0.2      # "making progress": route progress ratio at least this
+    intention:             # SDC intention classes (WOMD trajectory-type thresholds)
+      stationary_speed: 2.0         # m/s, both end speeds below
+      stationary_displacement_m: 5.0
+      straight_heading_deg: 30.0
+      uturn_behind_m: 5.0
+    comfort:               # nuPlan's comfort bounds
+      min_lon_accel: -4.05 # m/s^2
+      max_lon_accel: 2.4   # m/s^2
+      max_lat_accel: 4.89  # m/s^2
+      max_lon_jerk: 4.13   # m/s^3
+      max_yaw_rate: 0.95   # rad/s
+      max_yaw_accel: 1.93  # rad/s^2
+      window: 5            # steps of the least-squares derivative (odd)
+    score:                 # weights of the aggregate score's soft terms (nuPlan)
+      progress: 5.0
+      ttc: 5.0
+      comfort: 2.0

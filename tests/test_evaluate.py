@@ -155,13 +155,30 @@ def test_run_evaluation_writes_seed_statistics_rows_and_reports(tmp_path, womd_d
     with open(tmp_path / "reports" / "per_scenario.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == (1 + 2) * 2 * len(ids)  # (policy, seed) x others x scenarios
-    assert list(rows[0]) == ["policy", "seed", "others", "scenario_id", *E.SCENARIO_KEYS]
+    head = ["policy", "seed", "others", "scenario_id", "intention", *E.SCENARIO_KEYS]
+    assert list(rows[0])[:len(head)] == head
+    assert {"score", "arrival_mean", "at_fault_collision", "min_ttc"} <= set(rows[0])
+    assert {r["intention"] for r in rows} <= {"stationary", "straight", "left", "right", "u_turn"}
     cv = [r for r in rows if r["policy"] == "pidt" and r["seed"] == "1" and r["others"] == "playback"]
     assert [r["scenario_id"] for r in cv] == ids
     np.testing.assert_allclose([float(r["ade"]) for r in cv], runs[1]["ade"], rtol=1e-6)
     assert {r["seed"] for r in rows if r["policy"] == "log_expert"} == {""}
     md = (tmp_path / "reports" / "benchmark.md").read_text()
     assert "2 validation scenarios, 20 steps" in md and "| PiDT + OIRL + HES + PHNN |" in md
+    # Field metrics beside the paper's, and every table by intention class with its
+    # scenario count; real WOMD v1.2 has no route paths, and the report says so.
+    written = json.loads((tmp_path / "metrics" / "eval_idm.json").read_text())
+    assert {"score", "arrival_75", "arrival_95", "arrival_mean", "red_light", "ttc_step_rate",
+            "comfort_violation", "direction_compliance"} <= set(written["pidt"])
+    classes = written["pidt"]["by_intention"]
+    assert sum(c["num_scenarios"] for c in classes.values()) == len(ids)
+    assert "## Field metrics" in md and "the logged SDC path (no scenario has route paths" in md
+    for table in ("Table I by intention", "Table II by intention", "Table III by intention",
+                  "Field metrics by intention — vs IDM agents", "Field metrics by intention — vs log-playback"):
+        assert f"### {table}" in md, table
+    some = next(iter(classes))
+    from pidt.fieldmetrics import LABELS
+    assert f"| {LABELS[some]} ({classes[some]['num_scenarios']}) | PiDT + OIRL + HES + PHNN |" in md
     assert len(list((tmp_path / "reports" / "worst").glob("*.png"))) == 1
 
 

@@ -44,7 +44,9 @@ def policies(params, models: Path):
 def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, reports_dir: Path,
                    pols=None) -> dict:
     """Writes metrics_dir/eval_{idm,playback}.json ({policy: {metric: {"mean", "std"}}} over
-    seeds) and reports_dir/{per_scenario.csv, benchmark.md, worst/}; returns the metrics.
+    seeds, the paper's metrics and the field metrics, plus {policy: {"by_intention": {class:
+    {"num_scenarios": n, metric: {"mean", "std"}}}}}) and reports_dir/{per_scenario.csv,
+    benchmark.md, worst/}; returns the metrics.
     pols: the policies as `policies` lists them (default: every policy of the run, from `models`);
     the worst scenarios are those of policy "pidt" vs IDM, first seed."""
     from tqdm import tqdm
@@ -54,25 +56,31 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
     pols = policies(params, models) if pols is None else pols
     sim = params.sim
     results = {o: {} for o in OTHERS}
-    rows, labels, worst_source = [], {}, None
+    rows, labels, worst_source, scenario_info = [], {}, None, None
     bar = tqdm(total=sum(len(s) for _, _, s in pols) * len(OTHERS), desc="evaluate", unit="run", disable=None)
     for name, label, seeds in pols:
         labels[name] = label
         for others in OTHERS:
-            per_seed = []
+            per_seed, per_seed_class = [], []
             for seed, builder, weights in seeds:
                 keep = name == "pidt" and others == "idm" and seed == seeds[0][0]
                 res = E.evaluate_scenarios(builder, weights, parsed, others=others,
                                            batch_size=params.evaluate.batch_size, init_steps=sim.init_steps,
-                                           num_steps=sim.rollout_steps, keep_paths=keep)
+                                           num_steps=sim.rollout_steps, keep_paths=keep,
+                                           field_metrics=params.evaluate.field_metrics)
                 if keep:
                     worst_source = res
                 per_seed.append(E.aggregate(res))
+                per_seed_class.append(E.aggregate_by_intention(res))
+                scenario_info = scenario_info or _scenario_info(res)
+                keys = E.metric_keys(res)
                 for i, sid in enumerate(ids):
                     rows.append({"policy": name, "seed": "" if seed is None else seed, "others": others,
-                                 "scenario_id": sid, **{k: float(res[k][i]) for k in E.SCENARIO_KEYS}})
+                                 "scenario_id": sid, "intention": scenario_info["intention"][i],
+                                 **{k: float(res[k][i]) for k in keys}})
                 bar.update()
             results[others][name] = E.mean_std(per_seed)
+            results[others][name]["by_intention"] = by_intention(per_seed_class)
     bar.close()
 
     metrics_dir.mkdir(parents=True, exist_ok=True)
@@ -85,11 +93,36 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
         writer.writerows(rows)
         (tmp / "per_scenario.csv").write_text(buf.getvalue())
         note = f"Scenarios from {scenario_dir} (data.womd.validation = {params.data.womd.validation})."
-        (tmp / "benchmark.md").write_text(report.render(results, labels, params.adapt, len(parsed),
-                                                        params.evaluate.seeds, note, sim.rollout_steps))
+        text = report.render(results, labels, params.adapt, len(parsed), params.evaluate.seeds, note,
+                             sim.rollout_steps)
+        text += report.render_field_metrics(results, labels, scenario_info["route_paths"], len(parsed))
+        text += report.render_by_intention(results, labels, params.adapt)
+        (tmp / "benchmark.md").write_text(text)
         if params.evaluate.worst_n and worst_source is not None:
             save_worst_scenarios(tmp / "worst", parsed, worst_source, params.evaluate.worst_n, sim.init_steps)
     return results
+
+
+def _scenario_info(res: dict) -> dict:
+    """What a result says about the scenarios themselves (the same for every
+    policy): each one's intention class, and how many have route paths."""
+    from pidt.fieldmetrics import CLASSES
+
+    if "intention" not in res:
+        return {"intention": [""] * len(res["offroad"]), "route_paths": 0}
+    return {"intention": [CLASSES[int(c)] for c in res["intention"]],
+            "route_paths": int(np.sum(res["route_paths"]))}
+
+
+def by_intention(per_seed_class: list) -> dict:
+    """{class: {"num_scenarios": n, metric: {"mean", "std"}}} over seeds, from
+    each seed's E.aggregate_by_intention (the classes come from the log, so
+    every seed has the same ones)."""
+    out = {}
+    for cls in per_seed_class[0]:
+        runs = [{k: v for k, v in seed[cls].items() if k != "num_scenarios"} for seed in per_seed_class]
+        out[cls] = {"num_scenarios": per_seed_class[0][cls]["num_scenarios"], **E.mean_std(runs)}
+    return out
 
 
 def save_worst_scenarios(out_dir: Path, parsed, res: dict, n: int, init_steps: int = 11) -> None:

@@ -98,3 +98,141 @@ def render(results: dict, labels: dict, adapt, num_scenarios: int, seeds, data_n
         lines.append(f"| {labels[policy]} | {_ms(res['failure'])} | {_ms(res['route_progress'])} | {pf} | {pr} |")
     lines.append("")
     return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------
+# The metrics other benchmarks report (pidt.fieldmetrics, docs/metrics.md).
+
+FIELD_LABELS = {
+    "route_progress": "Route progress %",
+    "sdc_progression": "sdc_progression %",
+    "off_route": "Off-route %",
+    "wrong_way": "Wrong-way %",
+    "arrival_mean": "mAR %",
+    "at_fault_collision": "At-fault coll. %",
+    "red_light": "Red light %",
+    "min_ttc": "Min TTC (s)",
+    "ttc_step_rate": "TTC < bound, steps %",
+    "comfort_violation": "Comfort viol. %",
+    "direction_compliance": "Direction compl. %",
+    "making_progress": "Making progress %",
+    "score": "Score %",
+}
+ROUTE_TABLE = ("route_progress", "sdc_progression", "off_route", "wrong_way")
+RULE_TABLE = ("at_fault_collision", "red_light", "min_ttc", "ttc_step_rate", "comfort_violation",
+              "direction_compliance", "making_progress", "score")
+
+
+def _cell(v) -> str:
+    import math
+
+    if isinstance(v, dict) and not (math.isfinite(v["mean"]) and math.isfinite(v["std"])):
+        return "—"
+    return _ms(v)
+
+
+def _arrival_keys(res: dict) -> list:
+    keys = sorted((k for k in res if k.startswith("arrival_") and k != "arrival_mean"),
+                  key=lambda k: int(k.split("_")[1]))
+    return keys + (["arrival_mean"] if "arrival_mean" in res else [])
+
+
+def _label(key: str) -> str:
+    if key.startswith("arrival_") and key != "arrival_mean":
+        return f"AR{key.split('_')[1]} %"
+    return FIELD_LABELS.get(key, key)
+
+
+def _field_columns(res: dict) -> list:
+    return list(ROUTE_TABLE) + _arrival_keys(res) + list(RULE_TABLE)
+
+
+def _rows(results: dict, labels: dict, keys, first_cells=None) -> list:
+    lines = []
+    for policy, res in results.items():
+        lead = first_cells(policy) if first_cells else [labels.get(policy, policy)]
+        lines.append("| " + " | ".join(lead + [_cell(res.get(k)) if k in res else "—" for k in keys]) + " |")
+    return lines
+
+
+def render_field_metrics(results: dict, labels: dict, num_with_paths: int, num_scenarios: int) -> str:
+    """The "field metrics" tables (vs IDM and vs playback): route metrics and
+    arrival rates, rules and the aggregate score; `num_with_paths` of the
+    `num_scenarios` validation scenarios have route paths."""
+    any_res = next(iter(results["idm"].values()))
+    if "score" not in any_res:
+        return ""
+    if num_with_paths == num_scenarios:
+        source = ("Waymax's `sdc_progression` on the scenarios' route paths (all "
+                  f"{num_scenarios} have `path_samples`)")
+    elif num_with_paths == 0:
+        source = ("the logged SDC path (no scenario has route paths; `sdc_progression`, off-route "
+                  "and wrong-way need them and are blank)")
+    else:
+        source = (f"Waymax's `sdc_progression` on the {num_with_paths} of {num_scenarios} scenarios "
+                  "with route paths, the logged SDC path on the others")
+    route = list(ROUTE_TABLE) + _arrival_keys(any_res)
+    lines = [
+        "",
+        "## Field metrics — what other Waymax-based benchmarks report",
+        "",
+        f"Route progress here and in Tables II-III: {source}. Definitions and thresholds: "
+        "docs/metrics.md (Waymax route metrics; LatentDriver arrival rates AR_x = progress above x "
+        "with no off-road and no collision; V-Max / nuPlan-style rules and the aggregate score "
+        "= hard failures multiplied x weighted soft terms). Rates are % of scenarios, except "
+        "the step rate; min TTC is the scenario mean of the per-scenario minimum (capped).",
+        "",
+    ]
+    for others, title in (("idm", "vs IDM agents"), ("playback", "vs log-playback agents")):
+        res = results[others]
+        lines += [f"### Route and arrival — {title}", "",
+                  "| Agent | " + " | ".join(_label(k) for k in route) + " |",
+                  "|---" * (len(route) + 1) + "|"]
+        lines += _rows(res, labels, route)
+        lines += ["", f"### Rules and score — {title}", "",
+                  "| Agent | " + " | ".join(_label(k) for k in RULE_TABLE) + " |",
+                  "|---" * (len(RULE_TABLE) + 1) + "|"]
+        lines += _rows(res, labels, RULE_TABLE)
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+PAPER_LABELS = {"offroad": "Off-road %", "collision": "Collision %", "kinematic_infeasibility": "Kin. infeasibility %",
+                "ade": "ADE (m)", "route_progress": "Route progress %", "failure": "Failure %"}
+
+
+def render_by_intention(results: dict, labels: dict, adapt) -> str:
+    """Every table (I, II, III, field metrics) again, by the SDC's intention
+    class, with each class's scenario count."""
+    from pidt.fieldmetrics import CLASSES, LABELS
+
+    any_res = next(iter(results["idm"].values()))
+    if "by_intention" not in any_res:
+        return ""
+    classes = [c for c in CLASSES if c in any_res["by_intention"]]
+    count = lambda c: any_res["by_intention"][c]["num_scenarios"]
+    label = lambda k: PAPER_LABELS.get(k) or _label(k)
+
+    def table(title, others, keys, policies=None, note=None):
+        res = results[others]
+        policies = [p for p in (policies or res) if p in res]
+        out = [f"### {title}", ""] + ([note, ""] if note else [])
+        out += ["| Intention (scenarios) | Agent | " + " | ".join(label(k) for k in keys) + " |",
+                "|---" * (len(keys) + 2) + "|"]
+        for c in classes:
+            for p in policies:
+                cls_res = res[p]["by_intention"].get(c, {})
+                cells = [_cell(cls_res[k]) if k in cls_res else "—" for k in keys]
+                out.append(f"| {LABELS[c]} ({count(c)}) | {labels.get(p, p)} | " + " | ".join(cells) + " |")
+        return out + [""]
+
+    lines = ["", "## By SDC intention", "",
+             "The tables above per intention class of the logged SDC (docs/metrics.md): "
+             + ", ".join(f"{LABELS[c].lower()} {count(c)}" for c in classes) + " scenarios.", ""]
+    lines += table("Table I by intention — ablation (vs IDM agents)", "idm", ("offroad", "collision", "ade"),
+                   ["dt", "pidt"], f"Rows: stage one's DT and this run's stage two ({ablation_name(adapt)}).")
+    lines += table("Table II by intention — vs IDM agents", "idm", TABLE2_KEYS)
+    lines += table("Table III by intention — vs log-playback agents", "playback", ("failure", "route_progress"))
+    for others, title in (("idm", "vs IDM agents"), ("playback", "vs log-playback agents")):
+        lines += table(f"Field metrics by intention — {title}", others, _field_columns(any_res))
+    return "\n".join(lines) + "\n"

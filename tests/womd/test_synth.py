@@ -50,9 +50,13 @@ def test_every_real_key_with_same_length_and_kind(official_file, womd_dir):
     for path in sorted(womd_dir.glob("*.tfrecord"))[:5]:
         assert _layout(next(womd.iter_records(path))) == real
     assert len(real) == 72
+    # Plus the SDC route paths of WOMD >= 1.3.1 (Waymax's spec: 45 paths x 800 points).
+    paths = {"path_samples/xyz": ("float_list", 45 * 800 * 3), "path_samples/valid": ("int64_list", 45 * 800),
+             "path_samples/id": ("int64_list", 45 * 800), "path_samples/arc_length": ("float_list", 45 * 800),
+             "path_samples/on_route": ("int64_list", 45)}
     for kind in synth.MAP_KINDS:
-        assert _layout(synth.generate(1, 0, kind)) == real, kind
-    assert {k: v for k, v in synth.RECORD_SPEC.items()} == real
+        assert _layout(synth.generate(1, 0, kind)) == {**real, **paths}, kind
+    assert {k: v for k, v in synth.RECORD_SPEC.items()} == {**real, **paths}
 
 
 def test_reader_parses_every_map_kind(parsed):
