@@ -43,7 +43,7 @@ def _progress_along_log(qx, qy, log_x, log_y):
 @pytest.mark.parametrize("others,key", [("playback", "rollout_expert_sdc_log_others"),
                                         ("idm", "rollout_expert_sdc_idm_others")])
 def test_log_expert_reproduces_reference_rates(real, reference_dir, others, key):
-    per = E.evaluate_scenarios(E.log_expert, None, real, others=others, batch_size=8)
+    per = E.evaluate_scenarios(E.log_expert, None, real, others=others, batch_size=8, field_metrics=None)
     got = E.aggregate(per)
     refs = [json.loads((reference_dir / f"{p.scenario_id}.json").read_text())[key]["summary"] for p in real]
     for ours, theirs in REF_KEYS.items():
@@ -88,6 +88,47 @@ def test_aggregate_and_seed_statistics():
     ms = E.mean_std(seeds)
     assert ms["ade"]["mean"] == 3.0 and ms["ade"]["std"] == pytest.approx(np.sqrt(14 / 3))
     assert ms["collision"] == {"mean": 20.0, "std": pytest.approx(np.sqrt(200))}
+
+
+def test_field_aggregates_by_intention_on_hand_made_inputs():
+    per = {k: np.array([0.0, 1.0, 1.0, 0.0]) for k in E.SCENARIO_KEYS}
+    per.update(intention=np.array([1, 1, 2, 0]), score=np.array([0.5, 1.0, 0.0, 0.25]),
+               min_ttc=np.array([3.0, 1.0, 2.0, 0.5]), sdc_progression=np.array([1.0, np.nan, 0.5, np.nan]))
+    agg = E.aggregate(per)
+    assert agg["score"] == pytest.approx(43.75) and agg["min_ttc"] == pytest.approx(1.625)  # %, s
+    assert agg["sdc_progression"] == pytest.approx(75.0)  # scenarios without route paths left out
+    assert "intention" not in agg
+    by = E.aggregate_by_intention(per)
+    assert list(by) == ["stationary", "straight", "left"]  # classes without scenarios left out
+    assert by["straight"]["num_scenarios"] == 2 and by["straight"]["score"] == pytest.approx(75.0)
+    assert by["left"]["collision"] == 100.0 and np.isnan(by["stationary"]["sdc_progression"])
+
+
+def test_field_report_on_a_hand_made_result():
+    from pidt import report
+    from pidt.config import Adapt
+
+    def res(score, n_straight):
+        keys = ("route_progress", "sdc_progression", "off_route", "wrong_way", "arrival_75", "arrival_95",
+                "arrival_mean") + report.RULE_TABLE + ("offroad", "collision", "kinematic_infeasibility", "ade",
+                                                        "failure")
+        out = {k: _ms(10.0, 1.0) for k in keys}
+        out["score"] = _ms(score, 2.0)
+        out["sdc_progression"] = _ms(float("nan"), float("nan"))
+        out["by_intention"] = {"straight": dict(out, num_scenarios=n_straight), "u_turn": dict(out, num_scenarios=1)}
+        return out
+
+    results = {o: {"dt": res(55.5, 4), "pidt": res(66.25, 4)} for o in ("idm", "playback")}
+    labels = {"dt": "DT (stage one)", "pidt": "PiDT"}
+    text = report.render_field_metrics(results, labels, 3, 5)
+    assert "Waymax's `sdc_progression` on the 3 of 5 scenarios with route paths, the logged SDC path" in text
+    assert "| AR75 % | AR95 % | mAR % |" in text
+    assert "| PiDT | 10.00 ± 1.00 | — |" in text  # no route paths: blank, not nan
+    assert "| 66.25 ± 2.00 |" in text and text.count("### ") == 4
+    by = report.render_by_intention(results, labels, Adapt())
+    assert "straight 4, u-turn 1 scenarios" in by
+    assert "| Straight (4) | DT (stage one) | 10.00 ± 1.00 |" in by and "| U-turn (1) | PiDT |" in by
+    assert by.count("### ") == 7  # Tables I-III and the two field tables vs IDM and vs playback
 
 
 def _ms(mean, std):
@@ -174,7 +215,8 @@ def test_run_evaluation_writes_seed_statistics_rows_and_reports(tmp_path, womd_d
     assert sum(c["num_scenarios"] for c in classes.values()) == len(ids)
     assert "## Field metrics" in md and "the logged SDC path (no scenario has route paths" in md
     for table in ("Table I by intention", "Table II by intention", "Table III by intention",
-                  "Field metrics by intention — vs IDM agents", "Field metrics by intention — vs log-playback"):
+                  "Field metrics by intention: route and arrival — vs IDM agents",
+                  "Field metrics by intention: rules and score — vs log-playback agents"):
         assert f"### {table}" in md, table
     some = next(iter(classes))
     from pidt.fieldmetrics import LABELS
@@ -199,7 +241,8 @@ def test_packed_precisions_run_closed_loop(real):
     paths = {}
     for precision in ("float32", "bfloat16", "int8"):
         builder, weights = closed_loop.dt_policy(net, p, precision=precision)
-        per = E.evaluate_scenarios(builder, weights, scen, others="playback", batch_size=4, keep_paths=True)
+        per = E.evaluate_scenarios(builder, weights, scen, others="playback", batch_size=4, keep_paths=True,
+                                   field_metrics=None)
         paths[precision] = per["sdc_xy"]
         assert np.isfinite(per["ade"]).all()
     for precision, tol in (("bfloat16", 0.1), ("int8", 0.2)):  # metres over 80 steps

@@ -143,10 +143,6 @@ def _label(key: str) -> str:
     return FIELD_LABELS.get(key, key)
 
 
-def _field_columns(res: dict) -> list:
-    return list(ROUTE_TABLE) + _arrival_keys(res) + list(RULE_TABLE)
-
-
 def _rows(results: dict, labels: dict, keys, first_cells=None) -> list:
     lines = []
     for policy, res in results.items():
@@ -233,6 +229,8 @@ def render_by_intention(results: dict, labels: dict, adapt) -> str:
                    ["dt", "pidt"], f"Rows: stage one's DT and this run's stage two ({ablation_name(adapt)}).")
     lines += table("Table II by intention — vs IDM agents", "idm", TABLE2_KEYS)
     lines += table("Table III by intention — vs log-playback agents", "playback", ("failure", "route_progress"))
+    route = list(ROUTE_TABLE) + _arrival_keys(any_res)
     for others, title in (("idm", "vs IDM agents"), ("playback", "vs log-playback agents")):
-        lines += table(f"Field metrics by intention — {title}", others, _field_columns(any_res))
+        lines += table(f"Field metrics by intention: route and arrival — {title}", others, route)
+        lines += table(f"Field metrics by intention: rules and score — {title}", others, RULE_TABLE)
     return "\n".join(lines) + "\n"

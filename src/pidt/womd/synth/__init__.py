@@ -19,7 +19,10 @@ Modules, in the order a scenario is made:
 - `traffic`: signal schedules and the IDM vehicle model with junction control.
 - `scene`: the SDC's role and plan, the traffic around it, parked cars and
   pedestrians, the overlap filter, and the retry that keeps the mix.
-- `records`: a scene as a tf.Example with all 72 WOMD keys; the split files.
+- `paths`: the SDC's route paths (WOMD >= 1.3.1 `path_samples/*`): its own
+  route on route, the other continuations from its start off route.
+- `records`: a scene as a tf.Example with all 72 WOMD v1.2 keys plus the
+  route paths; the split files.
 
 Guarantees for the logged SDC, by construction (tests/womd/test_synth.py
 checks them with pidt.sim's metrics): valid at all 91 steps, box yaw equal to
