@@ -74,7 +74,9 @@ def scenario_summary(m: dict, sdc_valid) -> dict:
 
 @functools.lru_cache(maxsize=32)
 def _compiled(actor_builder: ActorBuilder, others: str, init_steps: int, num_steps: int, max_edge: int,
-              keep_paths: bool, field_metrics: FieldMetrics | None = None):
+              keep_paths: bool, keep_final: bool = False):
+    """jit(vmap) of one closed-loop run: (per-scenario results, the finished
+    rollout for the field metrics when keep_final, else None)."""
     def run(scenario, policy_params):
         state = reset(scenario, max_edge, init_steps)
         actor = agents.combine(actor_builder(policy_params), others_actor(others))
@@ -83,15 +85,27 @@ def _compiled(actor_builder: ActorBuilder, others: str, init_steps: int, num_ste
         m = object_metrics_over_time(out.final_state, sdc, out.timesteps, EVAL_METRICS, init_steps)
         traj = out.final_state.sim_trajectory
         res = scenario_summary(m, traj.valid[sdc, out.timesteps])
-        if field_metrics is not None:
-            res.update(field_summary(out.final_state, sdc, out.timesteps, m, res, field_metrics, init_steps))
         if keep_paths:
             res["sdc_xy"] = jnp.stack([traj.x[sdc, out.timesteps], traj.y[sdc, out.timesteps]], -1)
             res["overlap_steps"] = m["overlap"].value
             res["offroad_steps"] = m["offroad"].value
-        return res
+        final = {"state": out.final_state, "timesteps": out.timesteps, "metrics": m} if keep_final else None
+        return res, final
 
     return jax.jit(jax.vmap(run, in_axes=(0, None)))
+
+
+@functools.lru_cache(maxsize=8)
+def _field_compiled(field_metrics: FieldMetrics, init_steps: int):
+    """jit(vmap) of the field metrics of finished rollouts.  Separate from the
+    rollout's jit, so it compiles once for every policy and agent kind (it
+    depends only on the rollout's output, not on who drove)."""
+    def run(final, paper):
+        state = final["state"]
+        return field_summary(state, state.sdc_index, final["timesteps"], final["metrics"], paper, field_metrics,
+                             init_steps)
+
+    return jax.jit(jax.vmap(run))
 
 
 def evaluate_batch(actor_builder: ActorBuilder, policy_params, batch_scenario, *, others: str,
@@ -100,8 +114,12 @@ def evaluate_batch(actor_builder: ActorBuilder, policy_params, batch_scenario, *
     """Per-scenario results (numpy [B]) for one batched Scenario; field_metrics=None
     leaves out the field metrics (the paper's metrics only)."""
     fn = _compiled(actor_builder, others, init_steps, num_steps,
-                   edge_table_size(batch_scenario.roadgraph_points), keep_paths, field_metrics)
-    return jax.tree_util.tree_map(np.asarray, fn(batch_scenario, policy_params))
+                   edge_table_size(batch_scenario.roadgraph_points), keep_paths, field_metrics is not None)
+    res, final = fn(batch_scenario, policy_params)
+    if field_metrics is not None:
+        paper = {k: res[k] for k in ("offroad", "collision")}
+        res = {**res, **_field_compiled(field_metrics, init_steps)(final, paper)}
+    return jax.tree_util.tree_map(np.asarray, res)
 
 
 def evaluate_scenarios(actor_builder: ActorBuilder, policy_params, parsed: list, *, others: str,
