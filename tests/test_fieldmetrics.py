@@ -314,3 +314,117 @@ def test_aggregate_score_on_hand_made_cases():
         assert _score(**{hard: 1.0}) == 0.0
     assert _score(progress=0.1) == 0.0  # not making progress
     assert _score(progress=float("nan")) == 0.0
+
+
+# ---------------------------------------------------------------------------
+# Every field metric of an episode (field_summary) on hand-made episodes
+
+
+def _paths(polylines, on_route, num_points=384):
+    """Route paths from polylines [n_i, 2], padded with invalid points."""
+    P = len(polylines)
+    x, y, arc = (np.full((P, num_points), -1.0, np.float32) for _ in range(3))
+    valid = np.zeros((P, num_points), bool)
+    for p, xy in enumerate(polylines):
+        n = len(xy)
+        x[p, :n], y[p, :n] = xy[:, 0], xy[:, 1]
+        arc[p, :n] = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+        valid[p, :n] = True
+    return dt.Paths(x=x, y=y, z=np.zeros_like(x), ids=np.where(valid, 1, -1).astype(np.int32), valid=valid,
+                    arc_length=arc, on_route=np.asarray(on_route, bool)[:, None])
+
+
+def _summarize(state):
+    from pidt.fieldmetrics import field_summary
+    from pidt.sim.rollout import object_metrics_over_time
+
+    m = object_metrics_over_time(state, 0, STEPS, ("sdc_progress",), 11)
+    return field_summary(state, 0, STEPS, m, {"offroad": jnp.float32(0), "collision": jnp.float32(0)}, CFG, 11)
+
+
+_summary_fn = jax.jit(_summarize)
+
+
+def _episode(log_tracks, sim_sdc=None, paths=None, **kw):
+    """field_summary of an episode whose log is `log_tracks` (row 0 the SDC);
+    the SDC drives `sim_sdc` (default: its log), the others their logs."""
+    state = final(log_tracks, **kw)
+    if sim_sdc is not None:
+        sim = state.sim_trajectory
+        put = lambda a, v: a.at[0].set(jnp.asarray(np.broadcast_to(v, (T,)), a.dtype))
+        state = state.replace(sim_trajectory=sim.replace(
+            x=put(sim.x, sim_sdc["x"]), y=put(sim.y, sim_sdc["y"]), yaw=put(sim.yaw, sim_sdc["yaw"]),
+            vel_x=put(sim.vel_x, sim_sdc["vx"]), vel_y=put(sim.vel_y, sim_sdc["vy"])))
+    if paths is not None:
+        state = state.replace(sdc_paths=jax.tree_util.tree_map(jnp.asarray, paths))
+    return {k: float(v) for k, v in _summary_fn(state).items()}
+
+
+def _u_turn(x0=-5.0, radius=3.0, speed=5.0):
+    """Straight along +x from x0 to 0, a left half circle of `radius` (ending at
+    y = 2 radius heading -x), then straight back along -x, at constant speed."""
+    return _arc(radius, math.pi, speed=speed, lead=-x0)
+
+
+ROAD = [(1, line(-150.0, 150.0, 0.0)), (2, line(-150.0, 150.0, 6.0)[::-1])]  # +x lane, oncoming lane 6 m aside
+ROUTE = line(-60.0, 120.0, 0.0)  # the SDC's route: straight on along lane 1
+
+
+def test_field_summary_of_a_standing_sdc():
+    """A standing logged SDC driven as logged: every field metric clean, route
+    progress full (Waymax: end == start counts as 1), so it arrives."""
+    standing = track(np.full(T, 5.0))
+    red = [(1, (20.0, 0.0), RED)]  # a red light 15 m ahead it never reaches
+    ahead = track(np.full(T, 30.0))  # a parked car ahead: no TTC for a standing SDC
+    s = _episode([standing, ahead], paths=_paths([ROUTE], [True]), lanes=ROAD, lights=red)
+    assert s["intention"] == intention.STATIONARY
+    assert (s["route_paths"], s["sdc_progression"], s["route_progress"], s["route_progress_log"]) == (1, 1, 1, 1)
+    assert s["off_route"] == s["wrong_way"] == s["off_route_step_rate"] == s["wrong_way_step_rate"] == 0
+    assert s["arrival_75"] == s["arrival_95"] == s["arrival_mean"] == 1
+    assert s["red_light"] == s["at_fault_collision"] == s["ttc_violation"] == s["comfort_violation"] == 0
+    assert s["min_ttc"] == pytest.approx(CFG.ttc_horizon_s)  # none: capped at the horizon
+    assert (s["direction_compliance"], s["against_direction_m"]) == (1, 0)
+    assert s["making_progress"] == s["score"] == 1
+
+
+def test_field_summary_of_an_sdc_that_stands_while_its_log_drives():
+    """The log drives on at 10 m/s from x = 0 (to x = 90), the SDC stays at
+    x = 0: progression 0, no arrival, not making progress, score 0."""
+    log = track(at_speed(10.0))
+    s = _episode([log], sim_sdc=track(np.zeros(T)), paths=_paths([ROUTE], [True]), lanes=ROAD)
+    assert s["intention"] == intention.STRAIGHT
+    assert s["sdc_progression"] == pytest.approx(0.0, abs=1e-6)
+    assert s["route_progress"] == s["sdc_progression"]  # paths present: the reports use Waymax's progression
+    assert s["route_progress_log"] == pytest.approx(0.0, abs=1e-6)
+    assert s["arrival_mean"] == s["making_progress"] == s["score"] == 0
+    assert s["off_route"] == s["wrong_way"] == s["comfort_violation"] == 0 and s["direction_compliance"] == 1
+
+
+def test_field_summary_of_a_u_turn():
+    """A U-turn into the oncoming lane (6 m aside), where the SDC's route goes
+    straight on: off route and wrong way once 5 m (3.5 m) from the route,
+    progression negative (it ends behind its start: not making progress, so
+    the score is 0), uncomfortable (a 3 m radius at 5 m/s:
+    1.7 rad/s, 8.3 m/s^2 lateral), yet driving with the oncoming lane's
+    direction.  Driven as logged (a logged U-turn with its route path), every
+    route metric is clean and the intention is a U-turn."""
+    straight = track(at_speed(5.0, -5.0))  # the log: -5 -> 40 m along lane 1
+    turn = _u_turn()
+    s = _episode([straight], sim_sdc=turn, paths=_paths([ROUTE], [True]), lanes=ROAD)
+    assert s["intention"] == intention.STRAIGHT  # the class is the log's
+    assert s["off_route"] == s["wrong_way"] == 1
+    end_x = float(turn["x"][-1])  # back along -x at y = 6, 30.6 m behind the start: nearest route point (end_x, 0)
+    assert s["sdc_progression"] == pytest.approx((end_x + 5.0) / 45.0, abs=0.02)
+    assert s["arrival_mean"] == 0 and s["comfort_violation"] == 1
+    assert (s["direction_compliance"], s["against_direction_m"]) == (1, 0)
+    assert s["sdc_progression"] < CFG.min_progress and s["making_progress"] == s["score"] == 0
+
+    # The logged U-turn, its route the U-turn (straight on is off route): clean.
+    u_route = np.stack([turn["x"], turn["y"]], -1)[::2]
+    s = _episode([turn], paths=_paths([u_route, ROUTE], [True, False]), lanes=ROAD)
+    assert s["intention"] == intention.U_TURN
+    assert s["sdc_progression"] == pytest.approx(1.0) and s["arrival_95"] == 1
+    assert s["off_route"] == s["wrong_way"] == 0 and s["direction_compliance"] == 1
+    # Going straight on instead: off its route, on a legal path (not wrong way).
+    s = _episode([turn], sim_sdc=straight, paths=_paths([u_route, ROUTE], [True, False]), lanes=ROAD)
+    assert s["off_route"] == 1 and s["wrong_way"] == 0 and s["arrival_mean"] == 0

@@ -49,6 +49,13 @@ def test_sdc_progress_along_the_log():
     ahead = st.sim_trajectory.replace(x=st.sim_trajectory.x.at[0, 90].add(4.5))
     over = M.sdc_progress(st.replace(sim_trajectory=ahead)).value[0]
     assert over == pytest.approx(1.1, abs=1e-4)
+    # A log that does not move: full progress (valid), wherever the SDC is.
+    standing = straight_road([(0, 0, 0, 4, 2)])
+    st = sim.log_state(standing, edges, 90)
+    moved = st.sim_trajectory.replace(x=st.sim_trajectory.x.at[0, 90].add(3.0))
+    for s in (st, st.replace(sim_trajectory=moved)):
+        r = M.sdc_progress(s)
+        assert float(r.value[0]) == 1.0 and bool(r.valid[0])
 
 
 def test_chunked_nearest_edge_equals_exhaustive(official_scenario):

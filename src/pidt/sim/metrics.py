@@ -232,12 +232,14 @@ def sdc_progress(state: SimState) -> MetricResult:
     log = state.log_trajectory
     px, py, pv = log.x[i], log.y[i], log.valid[i]
     now = kinematics_at(state.sim_trajectory, state.timestep)
-    s_now, ok = project_on_path(now.x[i], now.y[i], px, py, pv)
+    s_now, moves = project_on_path(now.x[i], now.y[i], px, py, pv)
     total = _path_arc_length(px, py, pv)[-1]
-    progress = jnp.where(total > 0, s_now / jnp.where(total > 0, total, 1.0), 1.0)
+    # A log without a segment to project on (it does not move) is full
+    # progress, and valid, as Waymax's sdc_progression when end == start.
+    progress = jnp.where(moves, s_now / jnp.where(moves, total, 1.0), 1.0)
     is_sdc = jnp.arange(log.x.shape[0]) == i
     value = jnp.where(is_sdc, progress, 0.0).astype(jnp.float32)
-    return MetricResult(value, is_sdc & ok & now.valid[i])
+    return MetricResult(value, is_sdc & pv.any() & now.valid[i])
 
 
 def object_metrics(state: SimState, i, names=("overlap", "offroad", "log_divergence",
