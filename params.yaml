@@ -139,7 +139,7 @@ evaluate:                  # closed-loop evaluation (Tables II-III)
     red_light_lateral_m: 2.0    # crossing a stop point within this distance across the lane
     red_light_follow_steps: 20  # steps after the crossing that decide which lane the SDC took
     direction_window_steps: 10  # driving-direction compliance (nuPlan): 1 s windows
-    direction_lane_radius_m: 4.0
+    direction_lane_radius_m: 1.75  # lane points this near; the best aligned with the motion is its lane
     direction_ok_m: 2.0    # at most this far against the lane in a window: 1.0
     direction_bad_m: 6.0   # below this: 0.5, else 0.0
     min_progress: 0.2      # "making progress": route progress ratio at least this
@@ -156,6 +156,7 @@ evaluate:                  # closed-loop evaluation (Tables II-III)
       max_yaw_rate: 0.95   # rad/s
       max_yaw_accel: 1.93  # rad/s^2
       window: 5            # steps of the least-squares derivative (odd)
+      jerk_window: 15      # steps of the jerk's derivative (odd; nuPlan's 15)
     score:                 # weights of the aggregate score's soft terms (nuPlan)
       progress: 5.0
       ttc: 5.0

@@ -12,7 +12,8 @@ policy is the default tiny network at its initial weights (the cost of a
 closed-loop step does not depend on the weight values).  Then the evaluate
 stage's added time is estimated from its run and compile counts (--runs,
 --compiles: the default pipeline's 11 policy-seed runs x 2 agent kinds, ~8
-distinct compilations).  The machine's load average is printed with every
+distinct rollout compilations) plus the field metrics' own compilation, which
+happens once per stage (they are jitted apart from the rollout).  The machine's load average is printed with every
 figure.  Last line: JSON.
 """
 
@@ -61,17 +62,21 @@ def main():
             print(f"{others:8s} {name:7s} field metrics: first pass {first:6.1f} s, then {best:6.2f} s "
                   f"({args.num} scenarios; load {os.getloadavg()[0]:.1f})", flush=True)
     run_added = sum(out[f"{o}_with_s"] - out[f"{o}_without_s"] for o in ("idm", "playback")) / 2
-    compile_added = sum((out[f"{o}_with_first_s"] - out[f"{o}_with_s"]) - (out[f"{o}_without_first_s"]
-                                                                           - out[f"{o}_without_s"])
-                        for o in ("idm", "playback")) / 2
+    # First-pass overheads (compilation).  The field metrics have their own
+    # jit over the finished rollouts, compiled once for every policy and agent
+    # kind: the IDM "with" pass (run first) pays it, the playback one only
+    # pays for compiling a rollout that also returns its final state.
+    overhead = lambda o, name: out[f"{o}_{name}_first_s"] - out[f"{o}_{name}_s"]
+    rollout_compile_added = overhead("playback", "with") - overhead("playback", "without")
+    field_compile = overhead("idm", "with") - overhead("idm", "without") - rollout_compile_added
     base = sum(out[f"{o}_without_s"] for o in ("idm", "playback")) / 2
+    stage_added = args.runs * run_added + field_compile + args.compiles * rollout_compile_added
     out.update(run_added_s=round(run_added, 2), run_added_pct=round(100 * run_added / base, 1),
-               compile_added_s=round(compile_added, 2),
-               stage_added_s=round(args.runs * run_added + args.compiles * compile_added, 1),
-               load_end=os.getloadavg()[0])
-    print(f"per run of {args.num} scenarios: +{run_added:.2f} s ({out['run_added_pct']}%); per compilation "
-          f"+{compile_added:.1f} s; evaluate stage ({args.runs} runs, {args.compiles} compilations): "
-          f"+{out['stage_added_s']:.0f} s")
+               field_compile_s=round(field_compile, 2), rollout_compile_added_s=round(rollout_compile_added, 2),
+               stage_added_s=round(stage_added, 1), load_end=os.getloadavg()[0])
+    print(f"per run of {args.num} scenarios: +{run_added:.2f} s ({out['run_added_pct']}%); field-metric "
+          f"compilation (once) {field_compile:.1f} s; per rollout compilation +{rollout_compile_added:.1f} s; "
+          f"evaluate stage ({args.runs} runs, {args.compiles} compilations): +{stage_added:.0f} s")
     print(json.dumps(out))
 
 

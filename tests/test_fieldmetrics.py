@@ -257,14 +257,20 @@ def _speeds(accel, v0=12.0):
 
 def test_comfort_bounds():
     bad, scored = _comfort(10.0)
-    assert not bad.any() and scored.sum() == 80 - 4  # the last window - 1 steps are not scored
+    assert not bad.any() and scored.sum() == 80 - 2  # the last window // 2 steps are not scored
     t = np.arange(T) * DT
     onset = lambda a: -a * 0.5 * (1 - np.cos(np.pi * np.clip((t - 3.0) / 2.0, 0.0, 1.0)))  # 2 s to reach -a
     assert not _comfort(np.maximum(_speeds(onset(2.0)), 0.0))[0].any()  # gentle braking
     assert _comfort(np.maximum(_speeds(onset(6.0)), 0.0))[0].any()  # braking at 6 m/s^2 > 4.05
-    # Acceleration jumping from 0 to 2.3 m/s^2 (within bounds) in one step: jerk above 4.13 m/s^3.
-    bad, _ = _comfort(_speeds(np.where(t < 4.0, 0.0, 2.3), 8.0))
+    # Acceleration jumping from 2.3 to -3.5 m/s^2 (both within bounds) in one
+    # step: jerk above 4.13 m/s^3 even over nuPlan's 1.5 s jerk filter ...
+    bad, _ = _comfort(_speeds(np.where(t < 4.0, 2.3, -3.5), 10.0))
     assert bad.any() and not bad[:25].any()
+    # ... while a jump from 0 to 2.3 m/s^2 is not (it is over 5 steps).
+    assert not _comfort(_speeds(np.where(t < 4.0, 0.0, 2.3), 8.0))[0].any()
+    five = jax.jit(lambda traj: comfort.comfort_violations(traj, 0, STEPS[1:], Comfort(jerk_window=5)))
+    bad5, _ = five(final([track(at_speed(_speeds(np.where(t < 4.0, 0.0, 2.3), 8.0)))]).sim_trajectory)
+    assert np.asarray(bad5).any()
 
 
 # ---------------------------------------------------------------------------

@@ -382,7 +382,9 @@ class Intention(Section):
 class Comfort(Section):
     # nuPlan's comfort bounds on the SDC's motion; derivatives are least-
     # squares slopes over `window` steps (nuPlan filters with Savitzky-Golay),
-    # so a single 10 Hz action change is not read as an impulse.
+    # so a single 10 Hz action change is not read as an impulse; jerk, the
+    # noisiest, over `jerk_window` steps (nuPlan's jerk filter: 15 samples;
+    # with 5, half of the real WOMD logged SDCs exceed the jerk bound).
     min_lon_accel: float = param(-4.05, max=0.0)  # m/s^2
     max_lon_accel: float = param(2.40, min=0.0)  # m/s^2
     max_lat_accel: float = param(4.89, min=0.0)  # m/s^2
@@ -390,10 +392,13 @@ class Comfort(Section):
     max_yaw_rate: float = param(0.95, min=0.0)  # rad/s
     max_yaw_accel: float = param(1.93, min=0.0)  # rad/s^2
     window: int = param(5, min=3)  # steps (odd)
+    jerk_window: int = param(15, min=3)  # steps (odd)
 
     def _validate(self, prefix: str) -> None:
-        if self.window % 2 == 0:
-            raise ConfigError(f"{_join(prefix, 'window')}: {self.window} is even; allowed: an odd number >= 3")
+        for name in ("window", "jerk_window"):
+            if getattr(self, name) % 2 == 0:
+                raise ConfigError(f"{_join(prefix, name)}: {getattr(self, name)} is even; "
+                                  "allowed: an odd number >= 3")
 
 
 @dataclass(frozen=True)
@@ -434,11 +439,14 @@ class FieldMetrics(Section):
     red_light_lateral_m: float = param(2.0, gt=0.0)
     red_light_follow_steps: int = param(20, min=1)
     # Driving-direction compliance (nuPlan): the SDC's motion along the
-    # direction of its nearest lane (within direction_lane_radius_m) summed
-    # over direction_window_steps; the most it goes against it scores 1 below
-    # direction_ok_m, 0.5 below direction_bad_m, else 0.
+    # direction of its lane summed over direction_window_steps; the most it
+    # goes against it scores 1 below direction_ok_m, 0.5 below
+    # direction_bad_m, else 0.  Its lane at a step: the lane point within
+    # direction_lane_radius_m (half a lane) best aligned with its motion
+    # (tf.Example has no lane connectivity; at intersections lanes of every
+    # direction overlap, and the nearest one misjudged 8 of 53 real logs).
     direction_window_steps: int = param(10, min=1)
-    direction_lane_radius_m: float = param(4.0, gt=0.0)
+    direction_lane_radius_m: float = param(1.75, gt=0.0)
     direction_ok_m: float = param(2.0, min=0.0)
     direction_bad_m: float = param(6.0, min=0.0)
     # "Making progress" (nuPlan): route progress of at least this ratio.

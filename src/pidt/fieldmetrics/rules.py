@@ -96,15 +96,16 @@ def direction_compliance(final, i, timesteps, cfg):
     lane = rg.valid & (rg.types >= 0) & (rg.types <= 3)
     x, y, valid = traj.x[i, timesteps], traj.y[i, timesteps], traj.valid[i, timesteps]
 
-    def nearest(qx, qy):
-        d2 = jnp.where(lane, (rg.x - qx) ** 2 + (rg.y - qy) ** 2, jnp.inf)
-        n = jnp.argmin(d2)
-        return n, d2[n]
+    def along_best_lane(qx, qy, dx, dy):
+        # The step's displacement along the best-aligned lane point within
+        # the radius: against traffic only when every lane centre there runs
+        # against the motion (at intersections lanes of many directions overlap).
+        near = lane & ((rg.x - qx) ** 2 + (rg.y - qy) ** 2 < cfg.direction_lane_radius_m ** 2)
+        along = jnp.where(near, dx * rg.dir_x + dy * rg.dir_y, -jnp.inf)
+        return jnp.where(near.any(), jnp.max(along), 0.0)
 
-    n, d2 = jax.vmap(nearest)(x[1:], y[1:])
-    near = d2 < cfg.direction_lane_radius_m ** 2
-    move = (x[1:] - x[:-1]) * rg.dir_x[n] + (y[1:] - y[:-1]) * rg.dir_y[n]
-    move = jnp.where(near & valid[1:] & valid[:-1], move, 0.0)
+    move = jax.vmap(along_best_lane)(x[1:], y[1:], x[1:] - x[:-1], y[1:] - y[:-1])
+    move = jnp.where(valid[1:] & valid[:-1], move, 0.0)
     c = jnp.concatenate([jnp.zeros(1), jnp.cumsum(move)])
     w = cfg.direction_window_steps
     k = jnp.arange(1, c.shape[0])
