@@ -32,6 +32,8 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
+from pidt.errors import PidtError
+
 # A WOMD scenario holds 91 steps at 10 Hz: 10 past, 1 current, 80 future.
 WOMD_NUM_STEPS = 91
 # tf.Example WOMD records have fixed-size tensors of these lengths.
@@ -39,7 +41,7 @@ WOMD_MAX_OBJECTS = 128
 WOMD_MAX_RG_POINTS = 20000
 
 
-class ConfigError(ValueError):
+class ConfigError(PidtError, ValueError):
     """``params.yaml`` does not match the schema; the message names the key."""
 
 

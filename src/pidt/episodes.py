@@ -12,7 +12,6 @@ from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
-from array_record.python.array_record_module import ArrayRecordWriter
 
 from pidt import records
 from pidt.obs_types import Observation
@@ -61,7 +60,7 @@ class ShardWriter:
     def write(self, payload: bytes) -> None:
         if self._writer is None:
             path = self.directory / f"shard-{self._shard:05d}.array_record"
-            self._writer = ArrayRecordWriter(str(path), records.ARRAY_RECORD_OPTIONS)
+            self._writer = records.ShardFile(path)
             self.paths.append(path)
         self._writer.write(payload)
         self._count += 1

@@ -94,10 +94,16 @@ def extract_split(patterns, out_dir: Path, fraction: float, *, workers: int = 1,
         else:
             ctx = multiprocessing.get_context(_start_method())
             with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                # map keeps input order, so the manifest is deterministic.
-                for res in pool.map(_run_one, jobs, chunksize=max(1, len(jobs) // (8 * workers))):
-                    results.append(res)
-                    bar.update()
+                try:
+                    # map keeps input order, so the manifest is deterministic.
+                    for res in pool.map(_run_one, jobs, chunksize=max(1, len(jobs) // (8 * workers))):
+                        results.append(res)
+                        bar.update()
+                except BaseException:
+                    # A worker's error (a bad record in raise mode) ends the
+                    # split now, not after every remaining file is parsed.
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    raise
     finally:
         bar.close()
     ids = [sid for r in results for sid in r.scenario_ids]

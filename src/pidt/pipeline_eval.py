@@ -3,15 +3,17 @@ IDM and playback agents, aggregate over seeds, write metrics and reports."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
+import json
 from pathlib import Path
 
 import numpy as np
 
 from pidt import evaluate as E
 from pidt import report, runs
-from pidt.io import atomic_dir, write_json
+from pidt.io import atomic_dir, atomic_write
 from pidt.scenario_store import read_scenario_dir
 
 OTHERS = ("idm", "playback")
@@ -67,9 +69,10 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
             results[others][name] = E.mean_std(per_seed)
     bar.close()
 
+    # Everything is written before anything is replaced: the metrics go last,
+    # inside the reports' atomic block, so a failed write (disk full) leaves
+    # the previous metrics and reports as they were, not a mix.
     metrics_dir.mkdir(parents=True, exist_ok=True)
-    for others in OTHERS:
-        write_json(metrics_dir / f"eval_{others}.json", results[others])
     with atomic_dir(reports_dir) as tmp:
         buf = io.StringIO()
         writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
@@ -81,6 +84,11 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
                                                         params.evaluate.seeds, note))
         if params.evaluate.worst_n and worst_source is not None:
             save_worst_scenarios(tmp / "worst", parsed, worst_source, params.evaluate.worst_n)
+        with contextlib.ExitStack() as files:  # both written before either is renamed
+            for others in OTHERS:
+                f = files.enter_context(atomic_write(metrics_dir / f"eval_{others}.json"))
+                json.dump(results[others], f, indent=2, sort_keys=True)
+                f.write("\n")
     return results
 
 

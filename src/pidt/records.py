@@ -16,6 +16,13 @@ arrays always give the same bytes — reruns of a stage produce byte-identical
 shards.  `kind` and `version` name the payload (e.g. "scenario" v1, the
 `pidt.womd` Scenario; "expert_episode" v1); readers reject other versions
 with an error that names the shard and record.
+
+Shards are read and written here (`iter_shard`, `ShardFile`), so that the
+array_record library's RuntimeErrors (a checksum mismatch from a flipped
+byte, a truncated file, a failed write) become ShardErrors naming the shard
+and record.  Every stage writes its shards and DVC hashes them, so a corrupt
+one is a damaged output, not bad data: it is an error whatever
+data.on_error says, and `dvc repro` rewrites the modified output.
 """
 
 from __future__ import annotations
@@ -27,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from pidt.errors import PidtError
+
 MAGIC = b"PIDTREC1"
 # zstd level 1 keeps the shards ~5x smaller than raw (scenarios are mostly
 # padding) at 1 ms per scenario (level 3: same size, 2.3 ms); group_size 1
@@ -34,8 +43,57 @@ MAGIC = b"PIDTREC1"
 ARRAY_RECORD_OPTIONS = "group_size:1,zstd:1"
 
 
-class RecordLayoutError(ValueError):
+class RecordLayoutError(PidtError, ValueError):
     """A record is not in the expected layout; the message names where."""
+
+
+class ShardError(PidtError):
+    """An array_record shard cannot be opened, read or written; names the shard (and record)."""
+
+
+REWRITE_HINT = "the shard is damaged; `dvc repro` (or rerunning the stage that wrote it) rewrites it"
+
+
+def open_reader(path):
+    from array_record.python.array_record_module import ArrayRecordReader
+
+    try:
+        return ArrayRecordReader(str(path))
+    except RuntimeError as exc:  # truncated, or a corrupt footer
+        raise ShardError(f"{path}: cannot open the shard: {exc} ({REWRITE_HINT})") from exc
+
+
+def read_record(reader, path, index: int) -> bytes:
+    try:
+        return reader.read([index])[0]
+    except RuntimeError as exc:  # checksum mismatch in the record's chunk
+        raise ShardError(f"{path}: record {index}: {exc} ({REWRITE_HINT})") from exc
+
+
+class ShardFile:
+    """Writes records to one array_record shard (records.ARRAY_RECORD_OPTIONS);
+    a failed write raises ShardError naming the shard."""
+
+    def __init__(self, path):
+        from array_record.python.array_record_module import ArrayRecordWriter
+
+        self.path = path
+        try:
+            self._writer = ArrayRecordWriter(str(path), ARRAY_RECORD_OPTIONS)
+        except RuntimeError as exc:
+            raise ShardError(f"{path}: cannot create the shard: {exc}") from exc
+
+    def write(self, payload: bytes) -> None:
+        try:
+            self._writer.write(payload)
+        except RuntimeError as exc:  # e.g. "write() failed: File too large"
+            raise ShardError(f"{self.path}: cannot write: {exc}") from exc
+
+    def close(self) -> None:
+        try:
+            self._writer.close()
+        except RuntimeError as exc:
+            raise ShardError(f"{self.path}: cannot write: {exc}") from exc
 
 
 def encode(kind: str, version: int, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any] | None = None) -> bytes:
@@ -89,13 +147,12 @@ def decode(data: bytes, kind: str, version: int, where: str = "record") -> tuple
 
 def iter_shard(path) -> Iterator[tuple[str, bytes]]:
     """(where, payload) for each record of an array_record shard, in order;
-    `where` ("PATH: record i") is what decode errors name."""
-    from array_record.python.array_record_module import ArrayRecordReader
-
-    reader = ArrayRecordReader(str(path))
+    `where` ("PATH: record i") is what decode errors name; a damaged
+    shard raises ShardError."""
+    reader = open_reader(path)
     try:
         for i in range(reader.num_records()):
-            yield f"{path}: record {i}", reader.read([i])[0]
+            yield f"{path}: record {i}", read_record(reader, path, i)
     finally:
         reader.close()
 

@@ -13,8 +13,6 @@ import hashlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from array_record.python.array_record_module import ArrayRecordWriter
-
 from pidt import datatypes as dt
 from pidt import records
 from pidt.womd.reader import ParsedScenario
@@ -44,7 +42,7 @@ def decode_scenario(data: bytes, where: str = "record") -> ParsedScenario:
 
 
 def write_shard(path: str | Path, payloads: Sequence[bytes]) -> None:
-    writer = ArrayRecordWriter(str(path), records.ARRAY_RECORD_OPTIONS)
+    writer = records.ShardFile(path)
     for p in payloads:
         writer.write(p)
     writer.close()

@@ -13,17 +13,28 @@ Every DVC stage is a short script ``stages/<name>.py`` whose body is::
 
 so that each stage can also be run alone, with the same ``--params`` option,
 the same validation of ``params.yaml`` and the same error reporting.
+
+Errors: a stage that fails prints ONE line, ``<stage>.py: error: <message>``,
+and exits non-zero (2 for a bad parameter file, 1 otherwise, 130 on Ctrl-C).
+pidt's own errors (pidt.errors.PidtError: a corrupt record or shard, a NaN
+where the data says valid, a non-finite loss, a bad checkpoint) carry
+messages that name the file and the record or field; an OSError (missing
+input, failed write) is printed as ``<path>: <reason>``.  Anything else is a
+bug and says so.  ``--debug`` or ``PIDT_DEBUG=1`` re-raises instead, with the
+full traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from pidt.config import ConfigError, Params, load_params
+from pidt.errors import PidtError
 
 RunFn = Callable[[Params, argparse.Namespace], Any]
 
@@ -39,7 +50,8 @@ def stage_main(
 
     ``add_arguments`` may add stage-specific options. Returns the exit code;
     a bad parameter file exits with status 2 and a one-line message naming
-    the offending key instead of a traceback.
+    the offending key instead of a traceback, any error of the stage itself
+    with status 1 and one line (see the module docstring).
     """
     parser = argparse.ArgumentParser(
         description=description,
@@ -52,9 +64,15 @@ def stage_main(
         metavar="PATH",
         help="parameter file to read (default: params.yaml in the current directory)",
     )
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="on an error, show the Python traceback instead of one line (also: PIDT_DEBUG=1)",
+    )
     if add_arguments is not None:
         add_arguments(parser)
     args = parser.parse_args(argv)
+    debug = args.debug or os.environ.get("PIDT_DEBUG", "") not in ("", "0")
     try:
         params = load_params(args.params)
     except (ConfigError, OSError) as exc:
@@ -63,5 +81,36 @@ def stage_main(
     # JAX logs its platform probing (e.g. "Unable to initialize backend 'tpu'") at INFO.
     for noisy in ("jax._src.xla_bridge", "absl"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
-    run(params, args)
+    try:
+        run(params, args)
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        parser.exit(130, f"{parser.prog}: interrupted\n")
+    except SystemExit as exc:
+        # A library's `raise SystemExit("message")` is an error message too.
+        if debug or not isinstance(exc.code, str):
+            raise
+        parser.exit(1, f"{parser.prog}: error: {one_line(exc.code)}\n")
+    except Exception as exc:
+        if debug:
+            raise
+        parser.exit(1, f"{parser.prog}: error: {describe_error(exc)}\n")
     return 0
+
+
+def one_line(text: str) -> str:
+    return "; ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
+def describe_error(exc: BaseException) -> str:
+    """The one-line message `stage_main` prints for `exc`."""
+    if isinstance(exc, PidtError):
+        return one_line(exc)
+    if isinstance(exc, OSError):
+        # str() of an OSError with a filename is "[Errno 27] File too large: 'x'".
+        if exc.filename is not None and exc.strerror:
+            return one_line(f"{exc.filename}: {exc.strerror}")
+        return one_line(exc)
+    return one_line(f"unexpected {type(exc).__name__}: {exc} (a bug in pidt? rerun with --debug "
+                    "or PIDT_DEBUG=1 for the traceback)")

@@ -43,13 +43,18 @@ import orbax.checkpoint as ocp
 from flax import nnx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from pidt.errors import PidtError
 from pidt.models.build import PolicyNet, build_model
 from pidt.models.phnn import phnn_loss
 from pidt.obs_types import ObsConfig, Window
 
 
-class NonFiniteLossError(FloatingPointError):
+class NonFiniteLossError(PidtError, FloatingPointError):
     """The loss became NaN or inf; the message names the step and the last good checkpoint."""
+
+
+class CheckpointError(PidtError):
+    """A checkpoint cannot be restored (damaged) or saved (failed write); names its folder."""
 
 
 # ---------------------------------------------------------------------------
@@ -170,15 +175,23 @@ def _abstract(tree, sharding):
 
 
 def _restore(mngr: ocp.CheckpointManager, step: int, like_state, sharding):
-    out = mngr.restore(step, args=ocp.args.Composite(
-        state=ocp.args.StandardRestore(_abstract(like_state, sharding)),
-        meta=ocp.args.JsonRestore()))
+    try:
+        out = mngr.restore(step, args=ocp.args.Composite(
+            state=ocp.args.StandardRestore(_abstract(like_state, sharding)),
+            meta=ocp.args.JsonRestore()))
+    except Exception as exc:  # orbax/tensorstore raise ValueError, JSONDecodeError, plain Exception...
+        raise CheckpointError(
+            f"{mngr.directory / str(step)}: cannot restore the checkpoint ({type(exc).__name__}: {exc}); "
+            "delete that folder to resume from an earlier checkpoint, or the run folder to start over"
+        ) from exc
     return out["state"], out["meta"]
 
 
 def restore_model(checkpoint_dir, params, step: int | None = None,
                   obs_cfg: ObsConfig | None = None) -> PolicyNet:
     """The PolicyNet saved in `checkpoint_dir` (latest step by default)."""
+    if not Path(checkpoint_dir).is_dir():  # the manager would create it, empty
+        raise FileNotFoundError(f"{checkpoint_dir}: no such checkpoint folder (run the stage that trains it)")
     net = build_model(params, obs_cfg=obs_cfg)
     graphdef, like = init_state(net, make_optimizer(params.train))
     mngr = checkpoint_manager(checkpoint_dir, params.train.keep_checkpoints)
@@ -276,8 +289,17 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
     last: dict[str, float] = {}
 
     def save(step):
-        mngr.save(step, args=ocp.args.Composite(
-            state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave({**meta, "step": step})))
+        try:
+            mngr.save(step, args=ocp.args.Composite(
+                state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave({**meta, "step": step})))
+        except Exception as exc:  # a failed write (disk full, ulimit -f) while saving
+            raise CheckpointError(f"{checkpoint_dir}: saving step {step} failed: {exc}") from exc
+
+    def wait_for_saves():
+        try:
+            mngr.wait_until_finished()
+        except Exception as exc:  # the asynchronous part of a save failed
+            raise CheckpointError(f"{checkpoint_dir}: saving a checkpoint failed: {exc}") from exc
 
     try:
         for k in range(start, until):
@@ -289,7 +311,7 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
             new_state, metrics = step_fn(state, shard_batch(batch, mesh))
             last = {name: float(v) for name, v in jax.device_get(metrics).items()}
             if not math.isfinite(last["loss"]):
-                mngr.wait_until_finished()
+                wait_for_saves()
                 raise NonFiniteLossError(
                     f"non-finite loss {last['loss']} at step {k} (batch get_batch({k})); "
                     f"training stopped, the last good checkpoint is step "
@@ -310,7 +332,7 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(loss=f"{last['loss']:.4f}")
-        mngr.wait_until_finished()
+        wait_for_saves()
     finally:
         if bar is not None:
             bar.close()

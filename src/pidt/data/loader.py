@@ -19,7 +19,7 @@ from pathlib import Path
 import grain
 import numpy as np
 
-from pidt import episodes
+from pidt import episodes, records
 from pidt.obs_types import Observation, Window
 
 
@@ -31,6 +31,14 @@ class EpisodeSource:
         if not paths:
             raise FileNotFoundError("no episode shards given (run stages/rollout.py first)")
         self._paths = [str(p) for p in paths]
+        # Open each shard once here: a damaged one is named (grain's own
+        # error does not say which of the paths it was).
+        counts = []
+        for p in self._paths:
+            reader = records.open_reader(p)
+            counts.append(reader.num_records())
+            reader.close()
+        self._starts = np.cumsum([0] + counts)
         self._source = grain.sources.ArrayRecordDataSource(self._paths)
         self._cache: collections.OrderedDict = collections.OrderedDict()
         self._cache_size = cache_size
@@ -44,12 +52,22 @@ class EpisodeSource:
             if i in self._cache:
                 self._cache.move_to_end(i)
                 return self._cache[i]
-        arrays, _ = episodes.decode_episode(self._source[i], f"episode {i} of {self._paths[0]}...")
+        arrays, _ = episodes.decode_episode(self._read(i), self._where(i))
         with self._lock:
             self._cache[i] = arrays
             while len(self._cache) > self._cache_size:
                 self._cache.popitem(last=False)
         return arrays
+
+    def _where(self, i: int) -> str:
+        shard = int(np.searchsorted(self._starts, i, side="right")) - 1
+        return f"{self._paths[shard]}: record {i - int(self._starts[shard])}"
+
+    def _read(self, i: int) -> bytes:
+        try:
+            return self._source[i]
+        except RuntimeError as exc:  # a checksum mismatch in the record's chunk
+            raise records.ShardError(f"{self._where(i)}: {exc} ({records.REWRITE_HINT})") from exc
 
     def __getstate__(self):  # worker processes re-open the shards
         return {"paths": self._paths, "cache_size": self._cache_size}

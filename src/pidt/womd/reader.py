@@ -17,11 +17,12 @@ import numpy as np
 from tensorflow_datasets.proto import tf_example_pb2
 
 from pidt import datatypes as dt
+from pidt.errors import PidtError
 from pidt.womd import features as F
 from pidt.womd.tfrecord import RecordError, scan_records
 
 
-class ScenarioFormatError(ValueError):
+class ScenarioFormatError(PidtError, ValueError):
     """A record parsed as tf.Example but does not match the WOMD spec."""
 
     def __init__(self, source: str, index: int, key: str, reason: str):
@@ -116,6 +117,23 @@ def _mean_over_valid(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.broadcast_to(mean, values.shape).copy()
 
 
+def _check_finite(fields: _Fields, values: np.ndarray, valid: np.ndarray, name: str) -> None:
+    """A NaN or inf where the record says the object is valid would poison
+    every rollout and loss that touches it; name the key, object and step."""
+    bad = valid & ~np.isfinite(values)
+    if not bad.any():
+        return
+    obj, step = (int(i) for i in np.argwhere(bad)[0])
+    start = 0
+    for period, steps in F.PERIODS:
+        if step < start + steps:
+            break
+        start += steps
+    raise fields.error(f"state/{period}/{name}",
+                       f"non-finite value {values[obj, step]} for object {obj} at step {step - start}, "
+                       "which is marked valid")
+
+
 def parse_example(
     payload: bytes,
     source: str = "<bytes>",
@@ -164,11 +182,15 @@ def parse_example(
         return np.concatenate(parts, axis=0).T.astype(dtype)  # [L, T]
 
     valid = state("valid", np.int64) == 1
-    sizes = {k: _mean_over_valid(state(k), valid) for k in ("length", "width", "height")}
+    used = {}
+    for name in ("x", "y", "z", "velocity_x", "velocity_y", "bbox_yaw", "length", "width", "height"):
+        used[name] = state(name)
+        _check_finite(fields, used[name], valid, name)
+    sizes = {k: _mean_over_valid(used[k], valid) for k in ("length", "width", "height")}
     log = dt.Trajectory(
-        x=state("x"), y=state("y"), z=state("z"),
-        vel_x=state("velocity_x"), vel_y=state("velocity_y"),
-        yaw=wrap_angle(state("bbox_yaw")).astype(np.float32),
+        x=used["x"], y=used["y"], z=used["z"],
+        vel_x=used["velocity_x"], vel_y=used["velocity_y"],
+        yaw=wrap_angle(used["bbox_yaw"]).astype(np.float32),
         length=sizes["length"], width=sizes["width"], height=sizes["height"],
         valid=valid,
         timestamp_micros=state("timestamp_micros", np.int64).astype(np.int32),
@@ -194,6 +216,10 @@ def parse_example(
                         dt.RG_UNKNOWN).astype(np.int32)
     rg_ids = get("roadgraph_samples/id").astype(np.int32)
     rg_valid = get("roadgraph_samples/valid") == 1
+    for key, values in (("roadgraph_samples/xyz", xyz), ("roadgraph_samples/dir", direction)):
+        bad = rg_valid & ~np.isfinite(values).all(axis=1)
+        if bad.any():
+            raise fields.error(key, f"non-finite value at point {int(np.argmax(bad))}, which is marked valid")
     size = n if max_num_rg_points is None else max_num_rg_points
     xyz = _pad_or_trim(xyz, size, -1.0)
     direction = _pad_or_trim(direction, size, -1.0)

@@ -12,10 +12,12 @@ from typing import Iterator
 
 import google_crc32c
 
+from pidt.errors import PidtError
+
 _MASK_DELTA = 0xA282EAD8
 
 
-class RecordError(ValueError):
+class RecordError(PidtError, ValueError):
     """A TFRecord file is corrupt or truncated; names the file and record."""
 
     def __init__(self, path: str | os.PathLike, index: int, reason: str):
@@ -42,7 +44,9 @@ def frame(payload: bytes) -> bytes:
 
 
 def write_records(path: str | os.PathLike, payloads) -> None:
-    with open(path, "wb") as f:
+    from pidt.io import errors_name
+
+    with errors_name(path), open(path, "wb") as f:
         for p in payloads:
             f.write(frame(p))
 
