@@ -72,8 +72,11 @@ stages:
       - models/stage_one:
           persist: true
     plots:
+      # persist: the curves of an interrupted run go on where its checkpoint
+      # does (pidt.runs.trim_live_history), not from an empty folder.
       - metrics/train_dt:
           cache: false
+          persist: true
 
   adapt:
     cmd: python stages/adapt.py
@@ -103,6 +106,7 @@ stages:
     plots:
       - metrics/adapt:
           cache: false
+          persist: true
 
   evaluate:
     cmd: python stages/evaluate.py

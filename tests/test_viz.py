@@ -177,8 +177,8 @@ def test_save_worst(tmp_path, sc, sdc):
     assert [r["index"] for r in res] == [2, 3]
     assert [r["name"] for r in res] == ["c", "d/e"]
     for r in res:
-        assert Image.open(r["png"]).size == (120, 120)
-        assert Image.open(r["gif"]).n_frames == 5  # steps 10, 30, 50, 70, 90
-    assert res[1]["png"].endswith("01_d_e.png")
+        assert Image.open(tmp_path / "worst" / r["png"]).size == (120, 120)
+        assert Image.open(tmp_path / "worst" / r["gif"]).n_frames == 5  # steps 10, 30, 50, 70, 90
+    assert res[1]["png"] == "01_d_e.png"  # relative: the folder may be renamed
     assert json.loads((tmp_path / "worst" / "worst.json").read_text()) == res
     assert viz.worst_indices(scores, 3, higher_is_worse=False) == [0, 3, 2]

@@ -214,7 +214,10 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
 
         return get_batch
 
+    if resumed:  # the curves of rounds past the saved loop state are logged again
+        runs.trim_live_history(live_dir, st.round - 1)
     with Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, resume=resumed) as live:
+        live.step = st.round  # dvclive step = round, also after a resume
         for r, (start, end) in enumerate(rounds(params)):
             if r < st.round:
                 continue

@@ -54,20 +54,32 @@ class ShardError(PidtError):
 REWRITE_HINT = "the shard is damaged; `dvc repro` (or rerunning the stage that wrote it) rewrites it"
 
 
+def error_reason(exc: Exception) -> str:
+    # Riegeli's messages go on with "; at byte N; writing PATH; ...": the
+    # first clause says what happened, the caller says where.
+    return str(exc).split(";")[0].strip()
+
+
 def open_reader(path):
+    """(ArrayRecordReader, number of records) of a shard; ShardError if it cannot be opened."""
     from array_record.python.array_record_module import ArrayRecordReader
 
     try:
-        return ArrayRecordReader(str(path))
+        reader = ArrayRecordReader(str(path))
+        if not reader.ok():
+            # Opening a truncated shard does not raise (and it reports 0
+            # records); close() raises the reason.
+            reader.close()
+        return reader, reader.num_records()
     except RuntimeError as exc:  # truncated, or a corrupt footer
-        raise ShardError(f"{path}: cannot open the shard: {exc} ({REWRITE_HINT})") from exc
+        raise ShardError(f"{path}: cannot open the shard: {error_reason(exc)} ({REWRITE_HINT})") from exc
 
 
 def read_record(reader, path, index: int) -> bytes:
     try:
         return reader.read([index])[0]
     except RuntimeError as exc:  # checksum mismatch in the record's chunk
-        raise ShardError(f"{path}: record {index}: {exc} ({REWRITE_HINT})") from exc
+        raise ShardError(f"{path}: record {index}: {error_reason(exc)} ({REWRITE_HINT})") from exc
 
 
 class ShardFile:
@@ -81,19 +93,19 @@ class ShardFile:
         try:
             self._writer = ArrayRecordWriter(str(path), ARRAY_RECORD_OPTIONS)
         except RuntimeError as exc:
-            raise ShardError(f"{path}: cannot create the shard: {exc}") from exc
+            raise ShardError(f"{path}: cannot create the shard: {error_reason(exc)}") from exc
 
     def write(self, payload: bytes) -> None:
         try:
             self._writer.write(payload)
         except RuntimeError as exc:  # e.g. "write() failed: File too large"
-            raise ShardError(f"{self.path}: cannot write: {exc}") from exc
+            raise ShardError(f"{self.path}: cannot write: {error_reason(exc)}") from exc
 
     def close(self) -> None:
         try:
             self._writer.close()
         except RuntimeError as exc:
-            raise ShardError(f"{self.path}: cannot write: {exc}") from exc
+            raise ShardError(f"{self.path}: cannot write: {error_reason(exc)}") from exc
 
 
 def encode(kind: str, version: int, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any] | None = None) -> bytes:
@@ -149,9 +161,9 @@ def iter_shard(path) -> Iterator[tuple[str, bytes]]:
     """(where, payload) for each record of an array_record shard, in order;
     `where` ("PATH: record i") is what decode errors name; a damaged
     shard raises ShardError."""
-    reader = open_reader(path)
+    reader, n = open_reader(path)
     try:
-        for i in range(reader.num_records()):
+        for i in range(n):
             yield f"{path}: record {i}", read_record(reader, path, i)
     finally:
         reader.close()

@@ -58,6 +58,51 @@ def prepare_run_dir(run_dir: Path, fingerprint: dict) -> bool:
     return False
 
 
+def trim_live_history(live_dir: Path, last_step: int) -> None:
+    """Drops the dvclive rows logged after `last_step`, before a resumed run
+    logs again from there: a run killed between a log and its next
+    checkpoint would otherwise repeat those steps in its curves.  Also drops
+    rows and a metrics.json cut short by the kill (dvclive appends and writes
+    them in place; metrics.json is rewritten at the next log)."""
+    from pidt.io import atomic_write
+
+    live_dir = Path(live_dir)
+    for tsv in sorted((live_dir / "plots" / "metrics").rglob("*.tsv")):
+        with open(tsv, encoding="utf-8", newline="") as f:
+            lines = f.read().splitlines(keepends=True)  # the line ends as dvclive wrote them
+        if not lines:
+            continue
+        header = lines[0].rstrip("\r\n").split("\t")
+        col = header.index("step") if "step" in header else None
+        keep = lines[:1]
+        for line in lines[1:]:
+            row = line.rstrip("\r\n").split("\t")
+            if (col is not None and line.endswith("\n") and len(row) == len(header)
+                    and row[col].lstrip("-").isdigit() and int(row[col]) <= last_step):
+                keep.append(line)
+        if keep != lines:
+            with atomic_write(tsv, encoding="utf-8") as f:
+                f.write("".join(keep))
+    summary = live_dir / "metrics.json"
+    if summary.exists():
+        try:
+            json.loads(summary.read_text(encoding="utf-8"))
+        except (ValueError, UnicodeDecodeError):
+            summary.unlink()
+
+
+def latest_checkpoint_step(checkpoint_dir: Path) -> int:
+    """The step of the latest finished checkpoint in `checkpoint_dir` (0 if none)."""
+    from pidt.train import checkpoint_manager
+
+    if not Path(checkpoint_dir).is_dir():
+        return 0
+    mngr = checkpoint_manager(checkpoint_dir, 1)
+    step = mngr.latest_step()
+    mngr.close()
+    return step or 0
+
+
 def expert_loader(params, seed: int, batch_size: int | None = None, workers: int = 0,
                   expert_dir: Path = EXPERT_DIR):
     from pidt.data import EpisodeSource, WindowLoader, window_dataset
@@ -80,6 +125,8 @@ def train_stage_one(params, variant: str, seed: int, run_dir: Path, live_dir: Pa
     fingerprint = {"model": p.model.as_dict(), "train": p.train.as_dict(), "obs": p.obs.as_dict(),
                    "seed": seed, "data": data_fingerprint(EXPERT_DIR)}
     resumed = prepare_run_dir(run_dir, fingerprint)
+    if resumed:
+        trim_live_history(live_dir, latest_checkpoint_step(Path(run_dir) / "checkpoints"))
     loader = expert_loader(p, seed)
     try:
         with Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, resume=resumed) as live:

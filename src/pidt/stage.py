@@ -29,6 +29,8 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import sys
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -81,6 +83,19 @@ def stage_main(
     # JAX logs its platform probing (e.g. "Unable to initialize backend 'tpu'") at INFO.
     for noisy in ("jax._src.xla_bridge", "absl"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
+    undo = None if debug else _quiet_background_errors(parser.prog)
+    try:
+        _run_reporting_errors(parser, run, params, args, debug)
+    finally:
+        # A stage script exits next and keeps the hooks for its shutdown
+        # (where late callbacks still report); an embedding caller (argv
+        # given, e.g. a test) gets the process as it was.
+        if undo is not None and argv is not None:
+            undo()
+    return 0
+
+
+def _run_reporting_errors(parser, run, params, args, debug: bool) -> None:
     try:
         run(params, args)
     except KeyboardInterrupt:
@@ -96,7 +111,54 @@ def stage_main(
         if debug:
             raise
         parser.exit(1, f"{parser.prog}: error: {describe_error(exc)}\n")
-    return 0
+
+
+def _quiet_background_errors(prog: str) -> Callable[[], None]:
+    """Libraries log their threads' exceptions with a traceback (orbax on a
+    failed asynchronous save), or report them from native callbacks as
+    unraisable (tensorstore: dozens of "Event loop is closed" after such a
+    save).  Makes each one line, printed once; returns a function that undoes
+    it.  Tracebacks are for --debug."""
+    handlers = list(logging.getLogger().handlers)
+    for handler in handlers:
+        handler.addFilter(_without_traceback)
+    old = sys.excepthook, threading.excepthook, sys.unraisablehook
+    sys.excepthook, threading.excepthook, sys.unraisablehook = _background_error_printer(prog)
+
+    def undo() -> None:
+        for handler in handlers:
+            handler.removeFilter(_without_traceback)
+        sys.excepthook, threading.excepthook, sys.unraisablehook = old
+
+    return undo
+
+
+def _background_error_printer(prog: str):
+    seen: set[str] = set()
+
+    def report(exc_type, exc, where: str) -> None:
+        line = f"{prog}: warning: {where}: {exc_type.__name__}: {one_line(exc)}"
+        if line not in seen:
+            seen.add(line)
+            print(line, file=sys.stderr, flush=True)
+
+    def excepthook(exc_type, exc, tb):
+        report(exc_type, exc, "in a native callback")
+
+    def thread_excepthook(args):
+        if args.exc_type is not SystemExit:
+            name = args.thread.name if args.thread is not None else "?"
+            report(args.exc_type, args.exc_value, f"in thread {name}")
+
+    def unraisablehook(args):
+        report(args.exc_type, args.exc_value, "ignored in a callback")
+
+    return excepthook, thread_excepthook, unraisablehook
+
+
+def _without_traceback(record: logging.LogRecord) -> bool:
+    record.exc_info, record.exc_text, record.stack_info = None, None, None
+    return True
 
 
 def one_line(text: str) -> str:

@@ -312,10 +312,11 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
             last = {name: float(v) for name, v in jax.device_get(metrics).items()}
             if not math.isfinite(last["loss"]):
                 wait_for_saves()
+                good = mngr.latest_step()
                 raise NonFiniteLossError(
                     f"non-finite loss {last['loss']} at step {k} (batch get_batch({k})); "
-                    f"training stopped, the last good checkpoint is step "
-                    f"{mngr.latest_step()} in {checkpoint_dir}")
+                    f"training stopped, " + (f"the last good checkpoint is step {good} in {checkpoint_dir}"
+                                             if good is not None else f"no checkpoint yet in {checkpoint_dir}"))
             state = new_state
             done = k + 1
             if done % tcfg.log_every == 0 or done == until:

@@ -672,6 +672,9 @@ def save_worst(out_dir, scores: Sequence[float], scene: Callable[[int], dict], n
     Writes ``{rank:02d}_{name}.png`` (agents at the SDC's first overlap/off-road
     step, else its last simulated step, unless ``t`` is given), ``.gif`` and
     ``worst.json`` (rank, index, name, score, files); returns that list of dicts.
+    The files are named relative to out_dir (worst.json's folder): a stage
+    renders into a temporary folder that is then renamed, and the same
+    scenarios must give the same worst.json.
     """
     os.makedirs(out_dir, exist_ok=True)
     out = []
@@ -685,7 +688,8 @@ def save_worst(out_dir, scores: Sequence[float], scene: Callable[[int], dict], n
         if unknown:
             raise TypeError(f"save_worst: scene({i}) returned unknown keys {sorted(unknown)}; "
                             "rendering options go in png_kwargs / gif_kwargs")
-        stem = os.path.join(os.fspath(out_dir), f"{rank:02d}_{safe}")
+        base = f"{rank:02d}_{safe}"
+        stem = os.path.join(os.fspath(out_dir), base)
         score = float(np.asarray(scores, np.float64).reshape(-1)[i])
         pkw = dict(inputs, **(png_kwargs or {}))
         if pkw.get("t") is None:
@@ -693,12 +697,12 @@ def save_worst(out_dir, scores: Sequence[float], scene: Callable[[int], dict], n
         pkw.setdefault("title", f"#{rank} {name} score={score:.4g}")
         render_png(stem + ".png", scenario, sim, **pkw)
         entry = {"rank": rank, "index": i, "name": name,
-                 "score": score if math.isfinite(score) else None, "png": stem + ".png"}
+                 "score": score if math.isfinite(score) else None, "png": base + ".png"}
         if gif:
             gkw = dict(inputs, **(gif_kwargs or {}))
             gkw.setdefault("title", f"#{rank} {name}")
             render_gif(stem + ".gif", scenario, sim, **gkw)
-            entry["gif"] = stem + ".gif"
+            entry["gif"] = base + ".gif"
         out.append(entry)
     with open(os.path.join(os.fspath(out_dir), "worst.json"), "w") as f:
         json.dump(out, f, indent=1)

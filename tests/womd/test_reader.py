@@ -106,6 +106,33 @@ def test_wrong_length_is_named(official_file, tmp_path):
         list(womd.read_scenarios(path))
 
 
+def test_nan_where_valid_is_named_and_nan_where_invalid_is_not(official_file, tmp_path):
+    ex = _example(official_file)
+    feats = ex.features.feature
+    valid = np.asarray(feats["state/future/valid"].int64_list.value).reshape(128, 80)
+    obj, step = (int(i) for i in np.argwhere(valid == 1)[0])
+    obj_off, step_off = (int(i) for i in np.argwhere(valid == 0)[0])
+
+    def poison(ex, i, t):
+        ex.features.feature["state/future/y"].float_list.value[i * 80 + t] = float("nan")
+
+    path = _write_modified(official_file, tmp_path, lambda ex: poison(ex, obj, step), "nan_valid.tfrecord")
+    with pytest.raises(womd.ScenarioFormatError,
+                       match=rf"nan_valid.tfrecord: record 0: key 'state/future/y': non-finite value nan "
+                             rf"for object {obj} at step {step}, which is marked valid"):
+        list(womd.read_scenarios(path))
+    path = _write_modified(official_file, tmp_path, lambda ex: poison(ex, obj_off, step_off), "nan_off.tfrecord")
+    assert np.isnan(next(womd.read_scenarios(path)).scenario.log_trajectory.y[obj_off, 10 + 1 + step_off])
+
+    def poison_road(ex):
+        rg_valid = np.asarray(ex.features.feature["roadgraph_samples/valid"].int64_list.value)
+        ex.features.feature["roadgraph_samples/xyz"].float_list.value[3 * int(np.argmax(rg_valid))] = float("inf")
+
+    path = _write_modified(official_file, tmp_path, poison_road, "inf_road.tfrecord")
+    with pytest.raises(womd.ScenarioFormatError, match=r"key 'roadgraph_samples/xyz': non-finite value"):
+        list(womd.read_scenarios(path))
+
+
 def test_unknown_types_become_other(official_file, tmp_path):
     def mutate(ex):
         ex.features.feature["state/type"].float_list.value[0] = 9.0

@@ -35,8 +35,8 @@ class EpisodeSource:
         # error does not say which of the paths it was).
         counts = []
         for p in self._paths:
-            reader = records.open_reader(p)
-            counts.append(reader.num_records())
+            reader, n = records.open_reader(p)
+            counts.append(n)
             reader.close()
         self._starts = np.cumsum([0] + counts)
         self._source = grain.sources.ArrayRecordDataSource(self._paths)
@@ -67,7 +67,7 @@ class EpisodeSource:
         try:
             return self._source[i]
         except RuntimeError as exc:  # a checksum mismatch in the record's chunk
-            raise records.ShardError(f"{self._where(i)}: {exc} ({records.REWRITE_HINT})") from exc
+            raise records.ShardError(f"{self._where(i)}: {records.error_reason(exc)} ({records.REWRITE_HINT})") from exc
 
     def __getstate__(self):  # worker processes re-open the shards
         return {"paths": self._paths, "cache_size": self._cache_size}
