@@ -655,6 +655,20 @@ def write_case(stage: str, fault: str, limit_after: str | None = None) -> Case:
     return Case(stage, "write", fault, "-", body)
 
 
+def bad_param_case(stage: str, dotted: str, value) -> Case:
+    def body(h: Harness, repo: Path) -> str:
+        set_param(repo, dotted, value)
+        before = digests(repo, h.stage_outs[stage])
+        r = h.run(repo, f"python stages/{stage}.py")
+        line = r.last_line
+        if r.rc != 2 or "Traceback" in r.stderr or dotted not in line or not line.startswith(f"{stage}.py: error: "):
+            raise Failure(f"expected exit 2 and one line naming {dotted}; got {r.rc}: {line[:300]}")
+        if diff(digests(repo, h.stage_outs[stage]), before):
+            raise Failure("previous outputs changed")
+        return f"exit 2: `{_short(line)}`"
+    return Case(stage, "corrupt", f"bad parameter {dotted}: {value}", "-", body)
+
+
 def cases() -> list[Case]:
     synth_train = "data/synth/train/train-00000-of-00002.tfrecord"
     synth_last = "data/synth/train/train-00001-of-00002.tfrecord"
@@ -670,6 +684,7 @@ def cases() -> list[Case]:
             kill_case("synthesize", lambda: when_exists("data/.synth.tmpdir-*/train/*.tfrecord",
                                                        "first tfrecord being written"),
                       "SIGKILL mid-write (first tfrecord open)"),
+            bad_param_case("synthesize", "synth.num_train", -1),
             write_case("synthesize", "EFBIG (ulimit -f) on the tfrecords")]
 
     # extract: the user's tf.Example files (the raw input: data.on_error applies).
