@@ -134,13 +134,17 @@ def _quiet_background_errors(prog: str) -> Callable[[], None]:
 
 
 def _background_error_printer(prog: str):
-    seen: set[str] = set()
+    seen: set[tuple] = set()
 
     def report(exc_type, exc, where: str) -> None:
-        line = f"{prog}: warning: {where}: {exc_type.__name__}: {one_line(exc)}"
-        if line not in seen:
-            seen.add(line)
-            print(line, file=sys.stderr, flush=True)
+        text = one_line(exc)
+        # Once per kind: tensorstore repeats one failure per array, each
+        # message differing only in the array's slice and spec.
+        key = (where, exc_type.__name__, text[:40])
+        if key not in seen:
+            seen.add(key)
+            text = text if len(text) <= 200 else text[:200] + "..."
+            print(f"{prog}: warning: {where}: {exc_type.__name__}: {text}", file=sys.stderr, flush=True)
 
     def excepthook(exc_type, exc, tb):
         report(exc_type, exc, "in a native callback")

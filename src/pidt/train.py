@@ -181,10 +181,16 @@ def _restore(mngr: ocp.CheckpointManager, step: int, like_state, sharding):
             meta=ocp.args.JsonRestore()))
     except Exception as exc:  # orbax/tensorstore raise ValueError, JSONDecodeError, plain Exception...
         raise CheckpointError(
-            f"{mngr.directory / str(step)}: cannot restore the checkpoint ({type(exc).__name__}: {exc}); "
-            "delete that folder to resume from an earlier checkpoint, or the run folder to start over"
-        ) from exc
+            f"{mngr.directory / str(step)}: cannot restore the checkpoint ({type(exc).__name__}: "
+            f"{_first_line(exc)}); delete that folder to resume from an earlier checkpoint, or the run "
+            "folder to start over") from exc
     return out["state"], out["meta"]
+
+
+def _first_line(exc: BaseException, limit: int = 300) -> str:
+    # tensorstore appends its multi-kB spec to the message; the first line says what failed.
+    text = (str(exc).strip().splitlines() or [""])[0]
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def restore_model(checkpoint_dir, params, step: int | None = None,
@@ -293,13 +299,13 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
             mngr.save(step, args=ocp.args.Composite(
                 state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave({**meta, "step": step})))
         except Exception as exc:  # a failed write (disk full, ulimit -f) while saving
-            raise CheckpointError(f"{checkpoint_dir}: saving step {step} failed: {exc}") from exc
+            raise CheckpointError(f"{checkpoint_dir}: saving step {step} failed: {_first_line(exc)}") from exc
 
     def wait_for_saves():
         try:
             mngr.wait_until_finished()
         except Exception as exc:  # the asynchronous part of a save failed
-            raise CheckpointError(f"{checkpoint_dir}: saving a checkpoint failed: {exc}") from exc
+            raise CheckpointError(f"{checkpoint_dir}: saving a checkpoint failed: {_first_line(exc)}") from exc
 
     try:
         for k in range(start, until):
