@@ -559,6 +559,27 @@ def kill_case(stage: str, trigger: Callable[[], Trigger], fault: str) -> Case:
     return Case(stage, "kill", fault, "-", body)
 
 
+def kill_alone_case(stage: str, trigger: Callable[[], Trigger], fault: str) -> Case:
+    """The stage script alone (no DVC to delete its outputs first), killed
+    while it rewrites them: the previous outputs must stay whole, and the next
+    run must remove the killed run's temporaries."""
+    def body(h: Harness, repo: Path) -> str:
+        trig = trigger()
+        r = h.run(repo, f"python stages/{stage}.py", kill=trig)
+        if not r.fired:
+            raise Failure(f"the stage finished (rc {r.rc}) before the kill point ({trig.name})")
+        h.check_equal(repo, stage)
+        left = leftovers(repo)
+        r2 = h.run(repo, f"python stages/{stage}.py")
+        if r2.rc != 0:
+            raise Failure(f"rerun failed ({r2.rc}): {r2.last_line[:300]}")
+        h.check_equal(repo, stage)
+        h.check_no_leftovers(repo)
+        return (f"killed after {r.seconds:.1f} s: previous outputs whole, {len(left)} temporary left; "
+                f"rerun removed it, outputs equal")
+    return Case(stage, "kill", fault, "-", body)
+
+
 def corrupt_case(stage: str, fault: str, mode: str, damage: Callable[[Path], tuple[list[str], int | None]],
                  prepare: Callable[[Harness, Path], None] | None = None, heal: str | None = None) -> Case:
     """damage(repo) -> (substrings the error must contain, records skipped in
@@ -684,6 +705,9 @@ def cases() -> list[Case]:
             kill_case("synthesize", lambda: when_exists("data/.synth.tmpdir-*/train/*.tfrecord",
                                                        "first tfrecord being written"),
                       "SIGKILL mid-write (first tfrecord open)"),
+            kill_alone_case("synthesize", lambda: when_exists("data/.synth.tmpdir-*/train/*.tfrecord",
+                                                             "first tfrecord being written"),
+                            "SIGKILL of the script alone while it rewrites its outputs"),
             bad_param_case("synthesize", "synth.num_train", -1),
             write_case("synthesize", "EFBIG (ulimit -f) on the tfrecords")]
 
@@ -703,7 +727,10 @@ def cases() -> list[Case]:
     out += [kill_case("extract", lambda: after_start("extract", 0.5), "SIGKILL early (0.5 s in)"),
             kill_case("extract", lambda: when_exists("data/.scenarios.tmpdir-*/train/shard-*.array_record",
                                                      "first shard written"),
-                      "SIGKILL mid-write (first shard written)")]
+                      "SIGKILL mid-write (first shard written)"),
+            kill_alone_case("extract", lambda: when_exists("data/.scenarios.tmpdir-*/train/shard-*.array_record",
+                                                           "first shard written"),
+                            "SIGKILL of the script alone while it rewrites its outputs")]
     for mode in ("raise", "skip"):
         out += [corrupt_case("extract", "flipped byte in a tfrecord (worker pool)", mode, flipped),
                 corrupt_case("extract", "truncated tfrecord (worker pool)", mode, truncated),
@@ -722,7 +749,10 @@ def cases() -> list[Case]:
     out += [kill_case("rollout", lambda: after_start("rollout", 2.0), "SIGKILL early (2 s in)"),
             kill_case("rollout", lambda: when_exists("data/.expert.tmpdir-*/shard-*.array_record",
                                                      "first episodes written"),
-                      "SIGKILL mid-write (first batch of episodes written)")]
+                      "SIGKILL mid-write (first batch of episodes written)"),
+            kill_alone_case("rollout", lambda: when_exists("data/.expert.tmpdir-*/shard-*.array_record",
+                                                           "first episodes written"),
+                            "SIGKILL of the script alone while it rewrites its outputs")]
     for mode in ("raise", "skip"):
         out += [corrupt_case("rollout", "flipped byte in an array_record shard", mode, scen_flip,
                              heal="-s extract" if mode == "raise" else None),
@@ -803,7 +833,10 @@ def cases() -> list[Case]:
     out += [kill_case("evaluate", lambda: after_start("evaluate", 5.0), "SIGKILL early (5 s in)"),
             kill_case("evaluate", lambda: when_exists(".reports.tmpdir-*/per_scenario.csv",
                                                       "reports being written"),
-                      "SIGKILL mid-write (reports half written)")]
+                      "SIGKILL mid-write (reports half written)"),
+            kill_alone_case("evaluate", lambda: when_exists(".reports.tmpdir-*/per_scenario.csv",
+                                                            "reports being written"),
+                            "SIGKILL of the script alone while it rewrites its outputs")]
     out += [corrupt_case("evaluate", "flipped byte in a validation shard", "raise", val_flip),
             corrupt_case("evaluate", "truncated stage-two checkpoint", "raise", eval_ckpt),
             write_case("evaluate", "EFBIG (ulimit -f) on the reports")]

@@ -32,6 +32,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -188,8 +189,13 @@ def _restore(mngr: ocp.CheckpointManager, step: int, like_state, sharding):
 
 
 def _first_line(exc: BaseException, limit: int = 300) -> str:
-    # tensorstore appends its multi-kB spec to the message; the first line says what failed.
+    """What failed, short: tensorstore appends a multi-kB spec to its messages,
+    and a failed write ends in "... File too large [os_error_code='27']"."""
     text = (str(exc).strip().splitlines() or [""])[0]
+    code = re.search(r"os_error_code='(\d+)'", text)
+    if code:
+        files = re.findall(r'"([^"]+)"', text)
+        return os.strerror(int(code[1])) + (f" (writing {files[-1]})" if files else "")
     return text if len(text) <= limit else text[:limit] + "..."
 
 
