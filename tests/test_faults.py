@@ -117,7 +117,7 @@ def test_extract_stage_reports_the_corrupt_record_in_one_line(tmp_path, repo_roo
 
 
 def test_stage_before_its_input_exists_is_one_line(tmp_path, repo_root):
-    (tmp_path / "params.yaml").write_text("seed: 0\n")
+    (tmp_path / "params.yaml").write_text("synth: {seed: 0}\n")
     r = _run_stage(repo_root, tmp_path, "rollout.py")
     assert r.returncode == 1 and "Traceback" not in r.stderr
     assert _last_line(r.stderr) == ("rollout.py: error: data/scenarios/train: no *.array_record shards "
@@ -136,7 +136,7 @@ def test_stage_before_its_input_exists_is_one_line(tmp_path, repo_root):
 ])
 def test_stage_main_prints_one_line_with_status_1(tmp_path, capsys, monkeypatch, exc, line):
     monkeypatch.delenv("PIDT_DEBUG", raising=False)
-    (tmp_path / "p.yaml").write_text("seed: 0\n")
+    (tmp_path / "p.yaml").write_text("synth: {seed: 0}\n")
 
     def run(params, args):
         raise exc
@@ -149,7 +149,7 @@ def test_stage_main_prints_one_line_with_status_1(tmp_path, capsys, monkeypatch,
 
 
 def test_debug_flag_or_env_shows_the_traceback(tmp_path, monkeypatch):
-    (tmp_path / "p.yaml").write_text("seed: 0\n")
+    (tmp_path / "p.yaml").write_text("synth: {seed: 0}\n")
 
     def run(params, args):
         raise RecordError("x.tfrecord", 1, "bad")
@@ -165,7 +165,7 @@ def test_stage_main_leaves_process_hooks_as_found_when_embedded(tmp_path, monkey
     import threading
 
     monkeypatch.delenv("PIDT_DEBUG", raising=False)
-    (tmp_path / "p.yaml").write_text("seed: 0\n")
+    (tmp_path / "p.yaml").write_text("synth: {seed: 0}\n")
     before = (sys.excepthook, threading.excepthook, sys.unraisablehook)
     stage_main("t", lambda p, a: None, argv=["--params", str(tmp_path / "p.yaml")])
     assert (sys.excepthook, threading.excepthook, sys.unraisablehook) == before
