@@ -25,6 +25,12 @@ def run(params, args):
                     max_num_rg_points=d.max_num_rg_points, on_error=d.on_error, desc=f"extract {split}")
             except FileNotFoundError as exc:
                 raise SystemExit(f"data.womd.{split}: {exc}") from None
+        if e.monitor_scenarios:
+            # Held-out training-split scenarios (outside the training subset)
+            # for the closed-loop curves logged during training.
+            manifest["splits"]["monitor"] = extract.extract_monitor(
+                d.womd.train, tmp / "monitor", e.train_fraction, e.monitor_scenarios,
+                max_num_rg_points=d.max_num_rg_points, on_error=d.on_error)
         write_json(tmp / "manifest.json", manifest)
     for split, m in manifest["splits"].items():
         print(f"{split}: {m['num_scenarios']} scenarios from {m['num_files']} files "

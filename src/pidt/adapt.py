@@ -160,7 +160,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     from pidt.data import EpisodeSource
     from pidt.scenario_store import read_scenario_dir
     from pidt.models.build import build_model
-    from pidt.train import fit, restore_model
+    from pidt.train import fit, restore_model, step_action_loss
 
     a = params.adapt
     p = stage_two_params(params, seed)
@@ -217,8 +217,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     def step_losses(weights, win):
         m = nnx.merge(builder.graphdef, weights)
         pred = m.dt(win.obs, win.rtg, win.action, win.timestep, win.mask)
-        bounds = m.dt.cfg.action_bounds
-        return (((pred - jnp.clip(win.action, -bounds, bounds)) / bounds) ** 2).mean(-1)
+        return step_action_loss(pred, win.target, m.dt.cfg, win.obs.sdc[..., -1, 3], p.train.action_loss)
 
     def refresh_priorities(weights, rng):
         pool = traj.sample_windows(rng, min(4 * a.hes.capacity, len(traj.uids) * steps), steps)

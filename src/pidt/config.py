@@ -187,6 +187,10 @@ class Extract(Section):
     train_fraction: float = param(0.2, gt=0.0, max=1.0)
     # Worker processes over input files (1 = in-process).
     workers: int = param(2, min=1)
+    # Held-out scenarios of the training split (outside the subset) written to
+    # data/scenarios/monitor: the closed-loop curves logged during training
+    # (train.monitor) run on them, never on validation. 0 = none.
+    monitor_scenarios: int = param(16, min=0)
 
 
 @dataclass(frozen=True)
@@ -200,6 +204,30 @@ class Obs(Section):
     # Roadgraph points kept per scenario (nearest to the SDC's logged path)
     # before the per-step top-300 search: restricts the per-step work.
     roadgraph_candidates: int = param(2000, min=1)
+    # Every k-th point of each polyline is eligible (WOMD samples every 0.5 m,
+    # so 300 nearest points of the full roadgraph reach ~10 m; 4 reaches ~40 m).
+    # The paper says "300 closest roadgraph elements" and is silent on sampling.
+    roadgraph_stride: int = param(1, min=1)
+
+
+@dataclass(frozen=True)
+class Tracking(Section):
+    # Gains of the tracking expert (pidt.sim.agents.tracking_action).
+    lookahead_s: float = param(1.0, gt=0.0)  # lateral pure-pursuit lookahead, L = max(min, v * this)
+    min_lookahead_m: float = param(3.0, gt=0.0)
+    time_constant_s: float = param(1.0, gt=0.0)  # longitudinal return to the logged position and speed
+
+
+@dataclass(frozen=True)
+class RolloutNoise(Section):
+    # DART-style recovery data: `copies` extra episodes per scenario whose
+    # executed expert action carries AR(1) noise; their labels stay the
+    # expert's action at each visited state. copies 0 = the paper's data.
+    copies: int = param(0, min=0)
+    accel: float = param(1.0, min=0.0)  # sigma, m/s^2
+    curvature: float = param(0.02, min=0.0)  # sigma, 1/m
+    correlation: float = param(0.9, min=0.0, lt=1.0)  # AR(1) coefficient per 0.1 s step
+    seed: int = param(0, min=0)
 
 
 @dataclass(frozen=True)
@@ -213,6 +241,17 @@ class Rollout(Section):
     # the WOMD log) stored per step for the PHNN's trajectory loss; the PHNN
     # horizon must not exceed it.
     future_steps: int = param(10, min=1, max=80)
+    # The expert: "log_inverse" = the paper's inverse kinematics toward the
+    # log's next state (drift is never corrected); "tracking" = the log's
+    # action plus feedback back onto the logged path (rollout.tracking).
+    expert: Literal["log_inverse", "tracking"] = "log_inverse"
+    tracking: Tracking = field(default_factory=Tracking)
+    noise: RolloutNoise = field(default_factory=RolloutNoise)
+
+    def _validate(self, prefix: str) -> None:
+        if self.noise.copies and self.dynamics != "bicycle":
+            raise ConfigError(f"{_join(prefix, 'noise.copies')}: action noise needs rollout.dynamics "
+                              f"bicycle, not {self.dynamics!r}")
 
 
 # ---- Model, PHNN, training and policy (pidt.models, pidt.train, pidt.policy)
@@ -293,6 +332,15 @@ class Model(Section):
     # Training only: share of action tokens hidden from attention (0 = the
     # paper's DT). Counters the copycat effect of feeding back a_{t-1}.
     action_token_dropout: float = param(0.0, min=0.0, lt=1.0)
+    # Typical (accel m/s^2, curvature 1/m): action tokens and the action loss
+    # use asinh(a / action_scale). [6.0, 0.3] (the bounds) is the earlier
+    # choice; it leaves lane-keeping curvature ~1% of the range (docs/model.md).
+    action_scale: tuple[float, float] = (6.0, 0.3)
+    # Observation positions (m) as encoder inputs: x / position_scale
+    # ("linear"), or asinh(x / position_scale) ("asinh": fine near the SDC,
+    # compressed far away; a 1 m lane offset is 0.02 under linear / 50 m).
+    position_encoding: Literal["linear", "asinh"] = "linear"
+    position_scale: float = param(50.0, gt=0.0)
     tiny: TinyModel = field(default_factory=TinyModel)
     small: SmallModel = field(default_factory=SmallModel)
     large: LargeModel = field(default_factory=LargeModel)
@@ -312,7 +360,17 @@ class Train(Section):
     # closed-loop driving keeps improving (docs/model.md: ADE 7-9 m -> ~3 m
     # at 1000 steps with ~200 episodes).
     steps: int = param(1000, min=1)
-    batch_size: int = param(32, min=1)  # windows per step (global, over all devices)
+    # What one batch element is: "window" = `model.context` consecutive steps
+    # (the paper's DT training); "episode" = a whole episode as one sequence
+    # under the banded causal mask: the same attention pattern as closed loop,
+    # each observation encoded once instead of `context` times.
+    sequence: Literal["window", "episode"] = "window"
+    # Action loss (pidt.train.step_action_loss): "bounds" = squared error over
+    # the bicycle bounds (the earlier choice); "asinh" = in the model's action
+    # units asinh(a / model.action_scale); "yaw_rate" = as asinh, with the
+    # curvature compared as the yaw rate v * kappa it gives at the current speed.
+    action_loss: Literal["bounds", "asinh", "yaw_rate"] = "bounds"
+    batch_size: int = param(32, min=1)  # sequences per step (global, over all devices)
     lr: float = param(3e-4, gt=0.0)
     end_lr_ratio: float = param(0.1, min=0.0, max=1.0)
     warmup_steps: int = param(50, min=0)
@@ -325,6 +383,11 @@ class Train(Section):
     checkpoint_every: int = param(200, min=1)
     keep_checkpoints: int = param(2, min=1)
     log_every: int = param(10, min=1)
+    # Closed-loop check during training: every this many steps (and at the
+    # end) the current policy drives the held-out monitor scenarios
+    # (extract.monitor_scenarios) against IDM agents; off-road, collision and
+    # failure are logged with dvclive against the training step. 0 = off.
+    monitor_every: int = param(200, min=0)
 
 
 @dataclass(frozen=True)

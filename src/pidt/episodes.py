@@ -17,7 +17,7 @@ from pidt import records
 from pidt.obs_types import Observation
 
 EPISODE_KIND = "episode"
-EPISODE_VERSION = 1
+EPISODE_VERSION = 2  # 2: + "target" (the expert's label; "action" is what was executed)
 OBS_FIELDS = tuple(Observation.__dataclass_fields__)
 
 

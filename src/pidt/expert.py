@@ -17,7 +17,9 @@ plus the SDC's simulated path and its per-state metrics for checking.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import zlib
 
 import jax
 import jax.numpy as jnp
@@ -58,19 +60,88 @@ def edge_table_size(roadgraph) -> int:
     return -(-n // block) * block
 
 
+@dataclasses.dataclass(frozen=True)
+class Noise:
+    """DART-style action noise on the executed expert action: an AR(1)
+    process per episode, eps_{t+1} = rho eps_t + sqrt(1 - rho^2) sigma n_t,
+    so the states drift off the log (slowly, for rho near 1) while every
+    label stays the expert's action at the state reached."""
+
+    accel: float = 0.0  # sigma, m/s^2
+    curvature: float = 0.0  # sigma, 1/m
+    correlation: float = 0.0  # rho per 0.1 s step
+
+    @property
+    def sigma(self):
+        return jnp.array([self.accel, self.curvature], jnp.float32)
+
+
+def _noisy(actor_output, noise: Noise, key, scale):
+    """Actor running actor_output(state, noise [O, 2]) with AR(1) noise on the SDC row."""
+    rho = noise.correlation
+
+    def init(state):
+        return key, jnp.zeros((2,), jnp.float32)
+
+    def step(state, carry):
+        k, eps = carry
+        k, sub = jax.random.split(k)
+        eps = rho * eps + np.sqrt(1.0 - rho**2) * scale * noise.sigma * jax.random.normal(sub, (2,))
+        per_object = jnp.where(agents.sdc_mask(state)[:, None], eps[None], 0.0)
+        return actor_output(state, per_object), (k, eps)
+
+    return agents.Actor(init, step)
+
+
 def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_candidates: int,
                init_steps: int, num_steps: int, future_steps: int, max_edge_points: int,
-               actor_builder=None):
-    """A function (Scenario, policy_params) -> episode dict for ONE scenario (vmap it).
+               actor_builder=None, expert: str = "log_inverse",
+               tracking: agents.TrackingParams = agents.TrackingParams(), noise: Noise = Noise()):
+    """A function (Scenario, policy_params, noise_key, noise_scale) -> episode
+    dict for ONE scenario (vmap it).
 
     actor_builder(policy_params) -> Actor drives the SDC (exploration
-    rollouts of the online loop); None = the expert through `dynamics`.
+    rollouts of the online loop); None = the expert through `dynamics`:
+    "log_inverse" (the paper's inverse kinematics toward the log's next
+    state) or "tracking" (agents.tracking_action: back toward the log).
+    With noise_scale > 0 the executed expert action carries `noise` x
+    noise_scale (keyed by noise_key); the episode's "target" is always the
+    noise-free expert action at each visited state, "action" what was
+    executed (for policies and noise-free experts the two are equal).
     """
     label_model = BicycleModel(max_accel=np.inf, max_steering=np.inf)
+    bicycle = isinstance(dynamics, BicycleModel)
+    if expert not in ("log_inverse", "tracking"):
+        raise ValueError(f"rollout.expert: unknown expert {expert!r}; allowed: log_inverse, tracking")
 
-    def run(scenario, policy_params=None):
+    def expert_output(state, eps):
+        if expert == "tracking":
+            return agents.tracking_output(state, dynamics, tracking, noise=eps)
+        if eps is None:
+            return agents.expert_output(state, dynamics)
+        nxt = kinematics_at(state.log_trajectory, jnp.minimum(state.timestep + 1, state.num_steps - 1))
+        action, valid = dynamics.inverse(state.current, nxt)
+        return agents.dynamics_output(state, dynamics, action + eps, valid, agents.sdc_mask(state))
+
+    def expert_labels(final, t_ctrl, sdc):
+        """The noise-free expert action at each visited state (from the finished rollout)."""
+        now = jax.vmap(lambda t: kinematics_at(final.sim_trajectory, t))(t_ctrl)
+        ref = jax.vmap(lambda t: kinematics_at(final.log_trajectory, t))(t_ctrl)
+        nxt = jax.vmap(lambda t: kinematics_at(final.log_trajectory, t + 1))(t_ctrl)
+        if expert == "tracking":
+            action, valid = agents.tracking_action(now, ref, nxt, dynamics, tracking)
+        else:
+            action, valid = dynamics.inverse(now, nxt)
+        return action[:, sdc], valid[:, sdc]
+
+    def run(scenario, policy_params=None, noise_key=None, noise_scale=0.0):
         state = reset(scenario, max_edge_points, init_steps)
-        sdc_actor = agents.expert_actor(dynamics) if actor_builder is None else actor_builder(policy_params)
+        if actor_builder is not None:
+            sdc_actor = actor_builder(policy_params)
+        elif noise_key is not None and bicycle:
+            sdc_actor = _noisy(expert_output, noise, jax.random.wrap_key_data(noise_key), noise_scale)
+        else:
+            sdc_actor = agents.stateless(lambda s: expert_output(s, None))
         actor = agents.combine(sdc_actor, others_actor(others))
         # Only the SDC is scored, so metrics are rebuilt for its row alone
         # after the scan instead of for all 128 objects at every step.
@@ -79,13 +150,19 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
         t_ctrl = out.timesteps[:-1]
         metrics = object_metrics_over_time(final, sdc, out.timesteps, EPISODE_METRICS, init_steps)
         rewards = R.reward_from_metrics(jax.tree_util.tree_map(lambda a: a[1:, None], metrics), reward_cfg, 0)
-        if actor_builder is not None or isinstance(dynamics, BicycleModel):
+        if actor_builder is not None or bicycle:
             action, action_valid = out.action[:, sdc, :2], out.action_valid[:, sdc]
+            if actor_builder is None:
+                target, target_valid = expert_labels(final, t_ctrl, sdc)
+                action_valid = action_valid & target_valid
+            else:
+                target = action
         else:  # label the realized transitions with the (unclipped) bicycle inverse
             now = jax.vmap(lambda t: kinematics_at(final.sim_trajectory, t))(t_ctrl)
             nxt = jax.vmap(lambda t: kinematics_at(final.sim_trajectory, t + 1))(t_ctrl)
             action, action_valid = label_model.inverse(now, nxt)
             action, action_valid = action[:, sdc], action_valid[:, sdc]
+            target = action
         ctx = O.prepare(state, obs_cfg, num_candidates)
         future_xy, future_mask = O.future_positions(final, t_ctrl, future_steps)
         sim = final.sim_trajectory
@@ -93,6 +170,7 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
         return {
             "obs": O.observe_rollout(final, ctx, t_ctrl, obs_cfg),
             "action": action.astype(jnp.float32),
+            "target": target.astype(jnp.float32),
             "action_valid": action_valid,
             "reward": rewards,
             "rtg": R.returns_to_go(rewards, None, reward_cfg.discount),
@@ -109,16 +187,29 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
     return run
 
 
+def noise_key(seed: int, scenario_id: str, copy: int) -> np.ndarray:
+    """Key data [2] uint32 of one noisy copy: a function of (seed, scenario id,
+    copy) only, so the data do not depend on batching or shard order."""
+    word = zlib.crc32(f"{seed}:{scenario_id}:{copy}".encode())
+    return np.asarray(jax.random.key_data(jax.random.key(word)), np.uint32)
+
+
 @functools.lru_cache(maxsize=16)
-def _compiled(key):
-    return jax.jit(jax.vmap(episode_fn(**dict(key)), in_axes=(0, None)))
+def _compiled(key, noisy: bool):
+    fn = episode_fn(**dict(key))
+    if noisy:
+        return jax.jit(jax.vmap(fn, in_axes=(0, None, 0, 0)))
+    return jax.jit(jax.vmap(fn, in_axes=(0, None)))
 
 
-def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=None, others=None) -> dict:
+def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=None, others=None,
+                    noise_keys=None, noise_scale=None) -> dict:
     """Runs episodes for a batched Scenario [B]; returns numpy arrays [B, ...].
 
     Expert by default; with `actor_builder` (hashable, e.g. a
     pidt.closed_loop.DTPolicy) the SDC is driven by actor_builder(policy_params).
+    noise_keys [B, 2] uint32 key data and noise_scale [B] switch on the
+    expert's action noise (rollout.noise) per scenario.
     """
     ro, sim = params.rollout, params.sim
     key = (
@@ -132,8 +223,16 @@ def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=No
         ("num_steps", sim.rollout_steps),
         ("future_steps", ro.future_steps),
         ("max_edge_points", edge_table_size(batch_scenario.roadgraph_points)),
+        ("expert", ro.expert),
+        ("tracking", agents.TrackingParams(ro.tracking.lookahead_s, ro.tracking.min_lookahead_m,
+                                           ro.tracking.time_constant_s)),
+        ("noise", Noise(ro.noise.accel, ro.noise.curvature, ro.noise.correlation)),
     )
-    out = _compiled(key)(batch_scenario, policy_params)
+    if noise_keys is None:
+        out = _compiled(key, False)(batch_scenario, policy_params)
+    else:
+        out = _compiled(key, True)(batch_scenario, policy_params, jnp.asarray(noise_keys, jnp.uint32),
+                                   jnp.asarray(noise_scale, jnp.float32))
     return jax.tree_util.tree_map(np.asarray, out)
 
 
@@ -154,17 +253,25 @@ def run_expert_dataset(scenario_dir, out_dir, params, per_shard: int = 64) -> di
 
     shard_paths(scenario_dir)  # a clear error if extract has not run
     writer = episodes.ShardWriter(Path(out_dir), per_shard)
-    ids, g0, ret_stats = [], [], {"reward_sum": 0.0, "steps": 0, "offroad": 0.0, "overlap": 0.0}
+    ids, copies, g0 = [], [], []
+    ret_stats = {"reward_sum": 0.0, "steps": 0, "offroad": 0.0, "overlap": 0.0}
     size = params.rollout.batch_size
-    bar = tqdm(desc="expert rollouts", unit="scenario", disable=None)
+    noise = params.rollout.noise
+    noisy = noise.copies > 0
+    bar = tqdm(desc="expert rollouts", unit="episode", disable=None)
 
     def flush(batch):
         n = len(batch)
         padded = batch + [batch[-1]] * (size - n)
-        out = expert_episodes(stack_scenarios([p.scenario for p in padded]), params)
-        for parsed, ep in zip(batch, episodes.split_batch(out, n)):
-            writer.write(episodes.encode_episode(ep, parsed.scenario_id, "expert"))
+        kw = {}
+        if noisy:
+            kw = dict(noise_keys=np.stack([noise_key(noise.seed, p.scenario_id, c) for p, c in padded]),
+                      noise_scale=np.array([float(c > 0) for _, c in padded], np.float32))
+        out = expert_episodes(stack_scenarios([p.scenario for p, _ in padded]), params, **kw)
+        for (parsed, c), ep in zip(batch, episodes.split_batch(out, n)):
+            writer.write(episodes.encode_episode(ep, parsed.scenario_id, "expert" if c == 0 else "expert_noisy"))
             ids.append(parsed.scenario_id)
+            copies.append(c)
             g0.append(float(ep["rtg"][0]))
             ret_stats["reward_sum"] += float(ep["reward"].sum())
             ret_stats["steps"] += int(ep["reward"].shape[0])
@@ -175,10 +282,11 @@ def run_expert_dataset(scenario_dir, out_dir, params, per_shard: int = 64) -> di
     batch = []
     try:
         for parsed in read_scenario_dir(scenario_dir):
-            batch.append(parsed)
-            if len(batch) == size:
-                flush(batch)
-                batch = []
+            for c in range(noise.copies + 1):
+                batch.append((parsed, c))
+                if len(batch) == size:
+                    flush(batch)
+                    batch = []
         if batch:
             flush(batch)
     finally:
@@ -188,6 +296,7 @@ def run_expert_dataset(scenario_dir, out_dir, params, per_shard: int = 64) -> di
     return {
         "num_episodes": len(ids),
         "scenario_ids": ids,
+        "noise_copy": copies,  # 0: the noise-free expert episode, k > 0: the k-th noisy copy
         "shards": [p.name for p in writer.paths],
         "return_to_go_0": {"mean": float(np.mean(g0)) if g0 else 0.0, "min": min(g0, default=0.0),
                            "max": max(g0, default=0.0), "per_episode": g0},

@@ -35,11 +35,11 @@ class FileResult:
 
 
 def extract_file(source: str, shard_path: str, fraction: float, max_num_rg_points: int | None,
-                 on_error: str) -> FileResult:
+                 on_error: str, start: float = 0.0) -> FileResult:
     """Parses one TFRecord file and writes its kept scenarios to `shard_path`."""
     result = FileResult(source, os.path.getsize(source))
     payloads = []
-    keep = lambda sid: in_subset(sid, fraction)  # noqa: E731
+    keep = lambda sid: in_subset(sid, fraction, start)  # noqa: E731
     for index, payload, error in scan_records(source):
         result.records += 1
         try:
@@ -77,13 +77,15 @@ def _run_one(job):  # top level: picklable for spawned workers
 
 def extract_split(patterns, out_dir: Path, fraction: float, *, workers: int = 1,
                   max_num_rg_points: int | None = None, on_error: str = "raise",
-                  desc: str = "extract") -> dict:
-    """Extracts the files matching `patterns` into `out_dir`; returns the split's manifest."""
+                  desc: str = "extract", start: float = 0.0) -> dict:
+    """Extracts the files matching `patterns` into `out_dir`; returns the
+    split's manifest.  Kept: the scenarios whose id hash lies in
+    [start, start + fraction) (pidt.scenario_store.in_subset)."""
     sources = expand_paths(patterns)
     out_dir.mkdir(parents=True, exist_ok=True)
     width = max(5, len(str(len(sources))))
-    jobs = [(src, str(out_dir / f"shard-{i:0{width}d}.array_record"), fraction, max_num_rg_points, on_error)
-            for i, src in enumerate(sources)]
+    jobs = [(src, str(out_dir / f"shard-{i:0{width}d}.array_record"), fraction, max_num_rg_points, on_error,
+             start) for i, src in enumerate(sources)]
     bar = tqdm(total=len(jobs), desc=desc, unit="file", disable=None)
     results: list[FileResult] = []
     try:
@@ -113,11 +115,33 @@ def extract_split(patterns, out_dir: Path, fraction: float, *, workers: int = 1,
         "num_scenarios": len(ids),
         "num_skipped": sum(len(r.skipped) for r in results),
         "fraction": fraction,
+        "start": start,
         "scenario_ids": ids,
         "sources": [{"path": r.source, "size_bytes": r.size_bytes, "records": r.records,
                      "kept": len(r.scenario_ids), "shard": r.shard} for r in results],
         "skipped": [s for r in results for s in r.skipped],
     }
+
+
+def extract_monitor(patterns, out_dir: Path, train_fraction: float, count: int, *,
+                    max_num_rg_points: int | None = None, on_error: str = "raise") -> dict:
+    """At least `count` scenarios of the training files that are NOT in the
+    training subset (hash range [train_fraction, 1)), from the first files in
+    sorted order: held-out scenarios for monitoring training in closed loop,
+    found without reading the whole split."""
+    sources = expand_paths(patterns)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results: list[FileResult] = []
+    for i, src in enumerate(sources):
+        if sum(len(r.scenario_ids) for r in results) >= count or train_fraction >= 1.0:
+            break
+        results.append(extract_file(src, str(out_dir / f"shard-{i:05d}.array_record"), 1.0 - train_fraction,
+                                    max_num_rg_points, on_error, start=train_fraction))
+    ids = [sid for r in results for sid in r.scenario_ids]
+    return {"num_files": len(results), "num_scenarios": len(ids), "scenario_ids": ids,
+            "num_records_read": sum(r.records for r in results),
+            "num_skipped": sum(len(r.skipped) for r in results),
+            "skipped": [s for r in results for s in r.skipped]}
 
 
 def record_layout() -> dict:

@@ -44,7 +44,8 @@ def obs_config(params_obs) -> ObsConfig:
     """ObsConfig from the `obs` section of params.yaml."""
     return ObsConfig(history=params_obs.history, num_objects=params_obs.num_objects,
                      num_polylines=params_obs.num_polylines,
-                     points_per_polyline=params_obs.points_per_polyline)
+                     points_per_polyline=params_obs.points_per_polyline,
+                     roadgraph_stride=params_obs.roadgraph_stride)
 
 
 def prepare(state: SimState, cfg: ObsConfig = ObsConfig(), num_candidates: int = 2000) -> ObsContext:
@@ -58,7 +59,7 @@ def prepare(state: SimState, cfg: ObsConfig = ObsConfig(), num_candidates: int =
     px, py, pv = lx[::PATH_STRIDE], ly[::PATH_STRIDE], lv[::PATH_STRIDE]
     d2 = (rg.x[:, None] - px[None]) ** 2 + (rg.y[:, None] - py[None]) ** 2  # [N, S]
     d2 = jnp.min(jnp.where(pv[None], d2, jnp.inf), axis=1)
-    d2 = jnp.where(rg.valid, d2, jnp.inf)
+    d2 = jnp.where(rg.valid & polyline_stride_mask(rg.ids, cfg.roadgraph_stride), d2, jnp.inf)
     m = min(num_candidates, rg.x.shape[-1])
     _, idx = jax.lax.top_k(-d2, m)
     idx = jnp.sort(idx)  # back to roadgraph (polyline) order
@@ -69,6 +70,18 @@ def prepare(state: SimState, cfg: ObsConfig = ObsConfig(), num_candidates: int =
         rg_type=rg.types[idx],
         rg_valid=rg.valid[idx] & jnp.isfinite(d2[idx]),
     )
+
+
+def polyline_stride_mask(ids, stride: int):
+    """[N] bool: the first point of each polyline (a run of equal ids) and
+    every `stride`-th point after it."""
+    if stride <= 1:
+        return jnp.ones(ids.shape, bool)
+    n = ids.shape[-1]
+    idx = jnp.arange(n)
+    start = jnp.concatenate([jnp.ones((1,), bool), ids[1:] != ids[:-1]])
+    first = jax.lax.cummax(jnp.where(start, idx, 0))
+    return (idx - first) % stride == 0
 
 
 def _to_frame(x, y, ox, oy, c, s):

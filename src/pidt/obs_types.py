@@ -48,6 +48,10 @@ class ObsConfig:
     num_polylines: int = 30  # P
     points_per_polyline: int = 10  # K
     num_lights: int = 16  # L
+    # Every k-th point of each roadgraph polyline (and its first) is eligible:
+    # WOMD samples polylines every 0.5 m, so the 300 nearest points of the
+    # full roadgraph reach only ~10 m around the SDC; stride 4 reaches ~40 m.
+    roadgraph_stride: int = 1
 
     @property
     def num_roadgraph_points(self) -> int:
@@ -93,7 +97,9 @@ class Window:
     """A batch of training context windows (B windows of C = 10 steps)."""
 
     obs: Observation  # leaves [B, C, ...]
-    action: jnp.ndarray  # [B, C, 2] expert / taken action (accel, curvature), unclipped target
+    action: jnp.ndarray  # [B, C, 2] the executed action (accel, curvature): the a_t tokens
+    target: jnp.ndarray  # [B, C, 2] the action to predict, unclipped: the expert's label at the
+    #   visited state (equal to `action` except for noisy expert episodes, rollout.noise)
     rtg: jnp.ndarray  # [B, C] float32 return-to-go g_t
     reward: jnp.ndarray  # [B, C] float32 r_t
     timestep: jnp.ndarray  # [B, C] int32, 0..79 index of the control step

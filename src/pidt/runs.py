@@ -268,7 +268,8 @@ def expert_loader(params, seed: int, batch_size: int | None = None, workers: int
     if not paths:
         raise SystemExit(f"{expert_dir}: no episode shards (run stages/rollout.py first)")
     ds = window_dataset(EpisodeSource(paths), batch_size=batch_size or params.train.batch_size, seed=seed,
-                        context=params.model.context, horizon=params.model.phnn.horizon)
+                        context=params.model.context, horizon=params.model.phnn.horizon,
+                        sequence=params.train.sequence)
     return WindowLoader(ds, workers=workers)
 
 
@@ -282,6 +283,7 @@ def train_stage_one(params, variant: str, seed: int, run_dir: Path, live_dir: Pa
     """Stage one (expert data only) of `variant` ("dt" or "bc") for one seed."""
     from dvclive import Live
 
+    from pidt.monitor import maybe_monitor
     from pidt.train import fit
 
     p = stage_one_params(params, variant, seed)
@@ -292,7 +294,8 @@ def train_stage_one(params, variant: str, seed: int, run_dir: Path, live_dir: Pa
     loader = expert_loader(p, seed, expert_dir=expert_dir)
     try:
         with Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, resume=resumed) as live:
-            result = fit(p, loader.get_batch, Path(run_dir) / "checkpoints", live=live, progress=True)
+            result = fit(p, loader.get_batch, Path(run_dir) / "checkpoints", live=live, progress=True,
+                         monitor=maybe_monitor(p))
     finally:
         loader.close()
     return result

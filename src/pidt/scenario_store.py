@@ -21,13 +21,16 @@ SCENARIO_KIND = "scenario"
 SCENARIO_VERSION = 1
 
 
-def in_subset(scenario_id: str, fraction: float) -> bool:
+def in_subset(scenario_id: str, fraction: float, start: float = 0.0) -> bool:
     """Deterministic subset membership by a hash of the id alone, so the subset
-    does not depend on file order, sharding or which machine runs it."""
-    if fraction >= 1.0:
+    does not depend on file order, sharding or which machine runs it: the
+    ids whose hash, as a share of 2^64, lies in [start, start + fraction).
+    Disjoint ranges give disjoint subsets (the monitor split is the range
+    after the training subset's)."""
+    if start <= 0.0 and fraction >= 1.0:
         return True
     h = int.from_bytes(hashlib.sha256(scenario_id.encode("utf-8")).digest()[:8], "little")
-    return h < fraction * 2.0**64
+    return start * 2.0**64 <= h < (start + fraction) * 2.0**64
 
 
 def encode_scenario(parsed: ParsedScenario) -> bytes:

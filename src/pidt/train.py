@@ -63,22 +63,50 @@ class CheckpointError(PidtError):
 # Losses
 
 
-def action_loss(pred, target, mask, bounds):
-    """Bound-scaled masked MSE: pred, target [B, C, 2], mask [B, C]."""
-    err = ((pred - jnp.clip(target, -bounds, bounds)) / bounds) ** 2
+YAW_RATE_SPEED = 10.0  # m/s: yaw rate v * kappa is compared in units of action_scale[1] * this
+
+
+def step_action_loss(pred, target, cfg, speed=None, kind: str = "asinh"):
+    """Per-step action loss [...]: mean over (accel, curvature) of a squared error.
+
+    kind "bounds": ((pred - clip(target)) / bounds)^2, the earlier loss;
+    "asinh": in the model's action units (DTConfig.normalize_action: the
+      target clipped to the bounds, then asinh(a / action_scale));
+    "yaw_rate": as "asinh", but curvature enters as the yaw rate v * kappa
+      it produces at the current speed `speed` [...] (scale action_scale[1] *
+      10 m/s): a curvature error at walking pace turns the car little, so it
+      should cost little (at low speed the tracking expert's curvature labels
+      are large and meaningless)."""
+    bounds = cfg.action_bounds
+    if kind == "bounds":
+        return (((pred - jnp.clip(target, -bounds, bounds)) / bounds) ** 2).mean(-1)
+    if kind == "asinh":
+        return ((cfg.normalize_action(pred) - cfg.normalize_action(target)) ** 2).mean(-1)
+    if kind != "yaw_rate":
+        raise ValueError(f"train.action_loss: unknown {kind!r}; allowed: bounds, asinh, yaw_rate")
+    scale = jnp.asarray(cfg.action_scale, jnp.float32)
+    clip = lambda a: jnp.clip(a, -bounds, bounds)  # noqa: E731
+    accel = lambda a: jnp.arcsinh(clip(a)[..., 0] / scale[0])  # noqa: E731
+    yaw = lambda a: jnp.arcsinh(speed * clip(a)[..., 1] / (scale[1] * YAW_RATE_SPEED))  # noqa: E731
+    return 0.5 * ((accel(pred) - accel(target)) ** 2 + (yaw(pred) - yaw(target)) ** 2)
+
+
+def action_loss(pred, target, mask, cfg, speed=None, kind: str = "asinh"):
+    """Masked mean of step_action_loss: pred, target [B, C, 2], mask [B, C], speed [B, C]."""
+    err = step_action_loss(pred, target, cfg, speed, kind)
     w = mask.astype(err.dtype)
-    return jnp.sum(err.mean(-1) * w) / jnp.maximum(jnp.sum(w), 1.0)
+    return jnp.sum(err * w) / jnp.maximum(jnp.sum(w), 1.0)
 
 
-def losses(net: PolicyNet, batch: Window, key, phnn_weight: float):
+def losses(net: PolicyNet, batch: Window, key, phnn_weight: float, loss_kind: str = "asinh"):
     """(total loss, metrics) of one batch; `key` None = no dropout."""
     dt = net.dt
     pred = dt(batch.obs, batch.rtg, batch.action, batch.timestep, batch.mask, key=key)
-    act = action_loss(pred, batch.action, batch.mask, dt.cfg.action_bounds)
+    speed = batch.obs.sdc[..., -1, 3]  # current SDC speed (the last history step)
+    act = action_loss(pred, batch.target, batch.mask, dt.cfg, speed, loss_kind)
     metrics = {"action_loss": act}
     total = act
     if net.phnn is not None and phnn_weight > 0:
-        speed = batch.obs.sdc[..., -1, 3]  # current SDC speed (the last history step)
         ph = phnn_loss(net.phnn, speed, pred, batch.future_xy, batch.future_mask, batch.mask)
         metrics["phnn_loss"] = ph
         total = total + phnn_weight * ph
@@ -113,7 +141,7 @@ def init_state(net: PolicyNet, tx: optax.GradientTransformation):
                       "step": jnp.zeros((), jnp.int32)}
 
 
-def make_train_step(graphdef, tx, phnn_weight: float, seed: int) -> Callable:
+def make_train_step(graphdef, tx, phnn_weight: float, seed: int, loss_kind: str = "asinh") -> Callable:
     """Pure step(state, batch) -> (state, metrics); jit it (see `jit_train_step`)."""
     base_key = jax.random.key(seed)
 
@@ -121,7 +149,7 @@ def make_train_step(graphdef, tx, phnn_weight: float, seed: int) -> Callable:
         key = jax.random.fold_in(base_key, state["step"])
 
         def loss_of(params):
-            return losses(nnx.merge(graphdef, params), batch, key, phnn_weight)
+            return losses(nnx.merge(graphdef, params), batch, key, phnn_weight, loss_kind)
 
         (_, metrics), grads = jax.value_and_grad(loss_of, has_aux=True)(state["params"])
         updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
@@ -229,7 +257,7 @@ def _cached_step(graphdef, tx, params, obs_cfg, mesh):
     key = (params.model, params.sim.dynamics, params.train, params.seed, params.obs, obs_cfg, mesh)
     if key not in _STEP_CACHE:
         _STEP_CACHE[key] = jit_train_step(
-            make_train_step(graphdef, tx, params.train.phnn_weight, params.seed), mesh)
+            make_train_step(graphdef, tx, params.train.phnn_weight, params.seed, params.train.action_loss), mesh)
     return _STEP_CACHE[key]
 
 
@@ -244,7 +272,8 @@ class FitResult:
 def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
         until_step: int | None = None, obs_cfg: ObsConfig | None = None,
         init_from=None, live=None, progress: bool = False,
-        on_metrics: Callable[[int, dict[str, float]], None] | None = None) -> FitResult:
+        on_metrics: Callable[[int, dict[str, float]], None] | None = None,
+        monitor: Callable[[PolicyNet], dict[str, float]] | None = None) -> FitResult:
     """Trains `build_model(params)` on get_batch(0 .. until_step-1).
 
     params: pidt.config.Params (model, train, sim.dynamics, obs, seed).
@@ -256,6 +285,9 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
       when checkpoint_dir has a checkpoint.
     live: a dvclive.Live (metrics logged as train/<name> every log_every).
     on_metrics(step, metrics): called every log_every steps with floats.
+    monitor(net) -> metrics: closed-loop check of the current network
+      (pidt.monitor), run every train.monitor_every steps and at the end;
+      logged to `live` as monitor/<name> at the training step.
     Raises NonFiniteLossError on a NaN/inf loss; the step's state is not saved.
     """
     init_distributed()
@@ -341,6 +373,12 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
                     for name, v in last.items():
                         live.log_metric(f"train/{name}", v)
                     live.next_step()
+            if monitor is not None and live is not None and tcfg.monitor_every and (
+                    done % tcfg.monitor_every == 0 or done == until):
+                live.step = done
+                for name, v in monitor(nnx.merge(graphdef, state["params"])).items():
+                    live.log_metric(f"monitor/{name}", v)
+                live.next_step()
             if done % tcfg.checkpoint_every == 0 or done == until:
                 save(done)
             if bar is not None:

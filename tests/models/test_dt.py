@@ -145,3 +145,29 @@ def test_action_token_dropout_only_in_training():
     np.testing.assert_allclose(outs[0.0][0], outs[0.9][0], atol=1e-6)  # evaluation: unchanged
     np.testing.assert_allclose(outs[0.0][0], outs[0.0][1], atol=1e-6)  # rate 0: key changes nothing
     assert np.abs(outs[0.9][1] - outs[0.0][1]).max() > 1e-4  # training: action tokens hidden
+
+
+def test_episode_sequence_equals_sliding_windows_for_one_block():
+    """Training on whole episodes (train.sequence: episode): with one block,
+    the banded full-episode pass predicts at step j exactly what the window
+    of `context` steps ending at j predicts at its last step, and it encodes
+    each observation once instead of `context` times.  Deeper models see
+    further back through earlier tokens (the receptive field grows by
+    context - 1 steps per block), exactly as the cached closed-loop step
+    does (test_kv_cache_steps_equal_the_full_recompute)."""
+    steps, c = 7, CFG.context
+    w = _window(steps=steps, seed=5)
+    for blocks, equal in ((1, True), (2, False)):
+        model = _model(dataclasses.replace(CFG, blocks=blocks))
+        full = np.asarray(_pred(model, w))
+        last = []
+        for j in range(steps):
+            lo = max(0, j - c + 1)
+            win = jax.tree.map(lambda a: a[:, lo:j + 1], w)
+            last.append(np.asarray(_pred(model, win))[:, -1])
+        last = np.stack(last, 1)
+        np.testing.assert_allclose(full[:, :c], last[:, :c], atol=1e-5)  # the first context steps always
+        if equal:
+            np.testing.assert_allclose(full, last, atol=1e-5)
+        else:
+            assert np.abs(full[:, c:] - last[:, c:]).max() > 1e-5

@@ -89,6 +89,7 @@ def make_window(ep: dict, end: int, context: int, horizon: int) -> dict:
     win = {f"obs.{f}": take(ep[f"obs.{f}"]) for f in episodes.OBS_FIELDS}
     win.update(
         action=take(ep["action"]).astype(np.float32),
+        target=take(ep["target"]).astype(np.float32),
         rtg=take(ep["rtg"]).astype(np.float32),
         reward=take(ep["reward"]).astype(np.float32),
         timestep=take(ep["timestep"]).astype(np.int32),
@@ -124,20 +125,43 @@ class _WindowAt(grain.transforms.Map):
         return make_window(self.source[i // self.steps], i % self.steps, self.context, self.horizon)
 
 
+class _EpisodeAt(grain.transforms.Map):
+    """Element i = all `steps` steps of episode i, as one sequence."""
+
+    def __init__(self, source, steps: int, horizon: int):
+        self.source, self.steps, self.horizon = source, steps, horizon
+
+    def map(self, i):
+        return make_window(self.source[int(i)], self.steps - 1, self.steps, self.horizon)
+
+
 def to_window(batch: dict) -> Window:
     obs = Observation(**{f: batch[f"obs.{f}"] for f in episodes.OBS_FIELDS})
-    return Window(obs=obs, action=batch["action"], rtg=batch["rtg"], reward=batch["reward"],
+    return Window(obs=obs, action=batch["action"], target=batch["target"], rtg=batch["rtg"], reward=batch["reward"],
                   timestep=batch["timestep"], mask=batch["mask"], future_xy=batch["future_xy"],
                   future_mask=batch["future_mask"])
 
 
 def window_dataset(source, *, batch_size: int, seed: int, context: int = 10, horizon: int = 5,
-                   shuffle_obstacles: bool = True, steps_per_episode: int | None = None) -> grain.MapDataset:
-    """Infinite MapDataset of Window batches; element i is batch i."""
+                   shuffle_obstacles: bool = True, steps_per_episode: int | None = None,
+                   sequence: str = "window") -> grain.MapDataset:
+    """Infinite MapDataset of Window batches; element i is batch i.
+
+    sequence "window": each element is one context window of `context` steps
+    (every (episode, end step) pair once per epoch); "episode": each element
+    is a whole episode, one sequence of every step under the model's banded
+    causal mask (each step then attends to the `context` steps ending at it,
+    as in closed loop), so each observation is encoded once, not `context`
+    times."""
     steps = steps_per_episode or int(source[0]["action"].shape[0])
-    n = len(source) * steps
-    ds = grain.MapDataset.range(n).shuffle(seed=seed).repeat()
-    ds = ds.map(_WindowAt(source, steps, context, horizon))
+    if sequence == "episode":
+        ds = grain.MapDataset.range(len(source)).shuffle(seed=seed).repeat()
+        ds = ds.map(_EpisodeAt(source, steps, horizon))
+    elif sequence == "window":
+        ds = grain.MapDataset.range(len(source) * steps).shuffle(seed=seed).repeat()
+        ds = ds.map(_WindowAt(source, steps, context, horizon))
+    else:
+        raise ValueError(f"train.sequence: unknown {sequence!r}; allowed: window, episode")
     if shuffle_obstacles:
         ds = ds.random_map(ShuffleObstacleOrder(), seed=seed + 1)
     return ds.batch(batch_size, drop_remainder=True).map(to_window)

@@ -18,8 +18,9 @@ class PolicyNet(nnx.Module):
 
 def obs_config_from_params(obs) -> ObsConfig:
     """ObsConfig from the `obs` section of params.yaml (lights: the interface default)."""
-    return ObsConfig(history=obs.history, num_objects=obs.num_objects,
-                     num_polylines=obs.num_polylines, points_per_polyline=obs.points_per_polyline)
+    from pidt.obs import obs_config
+
+    return obs_config(obs)
 
 
 def build_model(params, seed: int | None = None, obs_cfg: ObsConfig | None = None) -> PolicyNet:

@@ -54,6 +54,16 @@ class DTConfig:
     action_token_dropout: float = 0.0
     max_accel: float = 6.0
     max_steering: float = 0.3
+    # Typical magnitude of (accel m/s^2, curvature 1/m): actions enter the
+    # model, and the action loss is taken, as asinh(a / action_scale), linear
+    # below the scale and logarithmic above.  Dividing by the bounds instead
+    # (6, 0.3) leaves lane-keeping curvatures (~0.003 1/m) at 1% of the range,
+    # invisible to the loss (docs/model.md).
+    action_scale: tuple = (6.0, 0.3)
+    # Observation positions enter the encoder as x / scale ("linear") or
+    # asinh(x / scale) ("asinh"); see pidt.models.encoder.encode_position.
+    position_encoding: str = "linear"
+    position_scale: float = 50.0
 
     @property
     def tokens_per_step(self) -> int:
@@ -67,6 +77,11 @@ class DTConfig:
     @property
     def action_bounds(self):
         return jnp.array([self.max_accel, self.max_steering], jnp.float32)
+
+    def normalize_action(self, a):
+        """The bounded action [..., 2] in the model's units: asinh(a / action_scale)."""
+        a = jnp.clip(a, -self.action_bounds, self.action_bounds)
+        return jnp.arcsinh(a / jnp.asarray(self.action_scale, jnp.float32))
 
 
 PRESETS = {
@@ -87,7 +102,8 @@ def config_from_params(model, dynamics) -> DTConfig:
                     dropout=s.dropout, point_width=s.point_width, context=model.context,
                     max_timestep=model.max_timestep, return_scale=model.return_scale,
                     bc=model.variant == "bc", action_token_dropout=model.action_token_dropout,
-                    max_accel=dynamics.max_accel,
+                    action_scale=tuple(model.action_scale), position_encoding=model.position_encoding,
+                    position_scale=model.position_scale, max_accel=dynamics.max_accel,
                     max_steering=dynamics.max_steering)
 
 
@@ -229,7 +245,8 @@ class DecisionTransformer(nnx.Module):
     def __init__(self, cfg: DTConfig, obs_cfg: ObsConfig = ObsConfig(), *, rngs: nnx.Rngs):
         self.cfg = cfg
         d = cfg.width
-        self.encoder = SceneEncoder(d, cfg.point_width, obs_cfg, rngs=rngs)
+        self.encoder = SceneEncoder(d, cfg.point_width, obs_cfg, position_encoding=cfg.position_encoding,
+                                    position_scale=cfg.position_scale, rngs=rngs)
         self.embed_action = nnx.Linear(ACTION_DIM, d, rngs=rngs)
         if not cfg.bc:
             self.embed_return = nnx.Linear(1, d, rngs=rngs)
@@ -247,8 +264,7 @@ class DecisionTransformer(nnx.Module):
         `prev_or_action` is the action token's action (the step's own action)."""
         cfg = self.cfg
         t_emb = self.embed_timestep(jnp.clip(timestep, 0, cfg.max_timestep - 1))
-        a = jnp.clip(prev_or_action / cfg.action_bounds, -1.0, 1.0)
-        toks = [state_token, self.embed_action(a)]
+        toks = [state_token, self.embed_action(cfg.normalize_action(prev_or_action))]
         if not cfg.bc:
             toks.insert(0, self.embed_return((rtg / cfg.return_scale)[..., None]))
         toks = jnp.stack(toks, axis=-2) + t_emb[..., None, :]

@@ -52,10 +52,18 @@ def masked_max(x, mask, axis: int = -2):
     return jnp.where(jnp.any(m, axis=axis), pooled, 0.0)
 
 
-def object_features(x, mask):
+def encode_position(v, encoding: str = "linear", scale: float = POSITION_SCALE):
+    """Positions (m) as model inputs: v / scale ("linear"), or asinh(v / scale)
+    ("asinh": linear within the scale, logarithmic beyond it, so a 0.5 m
+    lateral offset and a goal 150 m away are both well resolved)."""
+    return jnp.arcsinh(v / scale) if encoding == "asinh" else v / scale
+
+
+def object_features(x, mask, encoding: str = "linear", scale: float = POSITION_SCALE):
     """[..., 6] raw (x, y, yaw, speed, length, width) + mask -> [..., 8] normalised."""
+    pos = lambda v: encode_position(v, encoding, scale)  # noqa: E731
     feats = jnp.stack([
-        x[..., 0] / POSITION_SCALE, x[..., 1] / POSITION_SCALE,
+        pos(x[..., 0]), pos(x[..., 1]),
         jnp.cos(x[..., 2]), jnp.sin(x[..., 2]),
         x[..., 3] / SPEED_SCALE, x[..., 4] / SIZE_SCALE, x[..., 5] / SIZE_SCALE,
         jnp.ones_like(x[..., 0]),
@@ -63,9 +71,9 @@ def object_features(x, mask):
     return jnp.where(mask[..., None], feats, 0.0)
 
 
-def _scale_xy(x, mask):
-    """Divides the leading (x, y) features by POSITION_SCALE and zeroes masked rows."""
-    x = jnp.concatenate([x[..., :2] / POSITION_SCALE, x[..., 2:]], axis=-1)
+def _scale_xy(x, mask, encoding: str = "linear", scale: float = POSITION_SCALE):
+    """Encodes the leading (x, y) features (encode_position) and zeroes masked rows."""
+    x = jnp.concatenate([encode_position(x[..., :2], encoding, scale), x[..., 2:]], axis=-1)
     return jnp.where(mask[..., None], x, 0.0)
 
 
@@ -77,8 +85,8 @@ class PolylineEncoder(nnx.Module):
         self.mix = MLP(2 * d_point, d_point, d_point, rngs=rngs)
         self.out = MLP(d_point, d_out, d_out, rngs=rngs)
 
-    def __call__(self, points, mask):
-        h = self.pre(_scale_xy(points, mask))
+    def __call__(self, points, mask, encoding: str = "linear", scale: float = POSITION_SCALE):
+        h = self.pre(_scale_xy(points, mask, encoding, scale))
         pooled = masked_max(h, mask)  # [..., P, dp]
         h = jnp.concatenate([h, jnp.broadcast_to(pooled[..., None, :], h.shape)], axis=-1)
         h = masked_max(self.mix(h), mask)
@@ -87,8 +95,10 @@ class PolylineEncoder(nnx.Module):
 
 class SceneEncoder(nnx.Module):
     def __init__(self, width: int, point_width: int, obs_cfg: ObsConfig = ObsConfig(), *,
+                 position_encoding: str = "linear", position_scale: float = POSITION_SCALE,
                  rngs: nnx.Rngs):
         h = obs_cfg.history
+        self.position_encoding, self.position_scale = position_encoding, position_scale
         self.roadgraph = PolylineEncoder(point_width, width, rngs=rngs)
         self.sdc = MLP(h * OBJECT_INPUT, width, width, rngs=rngs)
         self.objects = MLP(h * OBJECT_INPUT, width, width, rngs=rngs)
@@ -99,19 +109,20 @@ class SceneEncoder(nnx.Module):
 
     def __call__(self, obs: Observation):
         lead = obs.goal.shape[:-1]
-        rg = self.roadgraph(obs.roadgraph, obs.roadgraph_mask)  # [..., P, d]
+        enc = (self.position_encoding, self.position_scale)
+        rg = self.roadgraph(obs.roadgraph, obs.roadgraph_mask, *enc)  # [..., P, d]
         rg = masked_max(rg, jnp.any(obs.roadgraph_mask, axis=-1))
 
-        sdc = object_features(obs.sdc, obs.sdc_mask).reshape(lead + (-1,))
+        sdc = object_features(obs.sdc, obs.sdc_mask, *enc).reshape(lead + (-1,))
         sdc = self.sdc(sdc)
 
-        objs = object_features(obs.objects, obs.objects_mask)
+        objs = object_features(obs.objects, obs.objects_mask, *enc)
         objs = self.objects(objs.reshape(objs.shape[:-2] + (-1,)))  # [..., N, d]
         objs = masked_max(objs, jnp.any(obs.objects_mask, axis=-1))
 
         lights = jnp.concatenate([obs.lights, jnp.ones_like(obs.lights[..., :1])], axis=-1)
-        lights = masked_max(self.lights(_scale_xy(lights, obs.lights_mask)), obs.lights_mask)
+        lights = masked_max(self.lights(_scale_xy(lights, obs.lights_mask, *enc)), obs.lights_mask)
 
-        goal = self.goal(obs.goal / POSITION_SCALE)
+        goal = self.goal(encode_position(obs.goal, *enc))
         fused = jnp.concatenate([rg, sdc, objs, lights, goal], axis=-1)
         return self.norm(self.fuse(fused))

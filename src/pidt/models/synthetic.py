@@ -54,7 +54,7 @@ def random_window(cfg: ObsConfig, batch: int, context: int, horizon: int, seed: 
     future_xy = np.stack([future_x, np.zeros_like(future_x)], -1).astype(np.float32)
     start = rng.integers(0, 80 - context, batch)
     return Window(
-        obs=obs, action=action, rtg=rng.uniform(-20, 80, (batch, context)).astype(np.float32),
+        obs=obs, action=action, target=action, rtg=rng.uniform(-20, 80, (batch, context)).astype(np.float32),
         reward=rng.uniform(-2, 1, (batch, context)).astype(np.float32),
         timestep=(start[:, None] + np.arange(context)).astype(np.int32), mask=mask,
         future_xy=future_xy, future_mask=rng.random((batch, context, horizon)) < 0.9)

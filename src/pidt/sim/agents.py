@@ -15,6 +15,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from pidt.sim import geometry
+from pidt.sim.geometry import wrap_angle
 from pidt.sim.dynamics import DT, BicycleModel, Kinematics, kinematics_at
 from pidt.sim.state import SimState
 
@@ -87,6 +88,70 @@ def expert_output(state: SimState, dynamics=BicycleModel(), controlled=None) -> 
 
 def expert_actor(dynamics=BicycleModel(), controlled_fn=sdc_mask) -> Actor:
     return stateless(lambda s: expert_output(s, dynamics, controlled_fn(s)))
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingParams:
+    """Gains of the tracking expert (`tracking_action`).
+
+    Lateral: pure pursuit of the logged path linearised about it, with a
+    lookahead distance L = max(min_lookahead_m, v * lookahead_s); the error
+    dynamics are then a damped oscillator with damping 1/sqrt(2) and time
+    constant L / v.  Longitudinal: the log's acceleration plus a critically
+    damped return to the logged position and speed at the same time step,
+    with time constant `time_constant_s`."""
+
+    lookahead_s: float = 1.0
+    min_lookahead_m: float = 3.0
+    time_constant_s: float = 1.0
+
+
+def tracking_action(now: Kinematics, ref: Kinematics, ref_next: Kinematics,
+                    dynamics: BicycleModel = BicycleModel(), p: TrackingParams = TrackingParams()):
+    """A corrective bicycle action [..., 2] (unclipped) and valid [...]: from
+    the state `now` back toward the logged path, for objects whose logged
+    state at t is `ref` and at t+1 `ref_next`.
+
+    Feedforward is the log's own transition (the bicycle inverse ref ->
+    ref_next); feedback acts on the error in the log's frame at t: lateral
+    offset e_y and heading error e_psi steer back (curvature
+    -2 e_y / L^2 - 2 e_psi / L), along-track offset e_x and speed error set
+    the acceleration.  On the log (zero error) this is the log-inverse
+    expert's action; off it, it returns to the log instead of running
+    parallel to it (what DART-style recovery data needs as labels)."""
+    ff, ff_valid = dynamics.inverse_raw(ref, ref_next)
+    c, s = jnp.cos(ref.yaw), jnp.sin(ref.yaw)
+    dx, dy = now.x - ref.x, now.y - ref.y
+    e_x, e_y = c * dx + s * dy, -s * dx + c * dy
+    e_psi = wrap_angle(now.yaw - ref.yaw)
+    v = now.speed
+    look = jnp.maximum(p.min_lookahead_m, v * p.lookahead_s)
+    curvature = ff[..., 1] - 2.0 * e_y / look**2 - 2.0 * e_psi / look
+    tau = p.time_constant_s
+    accel = ff[..., 0] + 2.0 / tau * (ref.speed - v) - e_x / tau**2
+    accel = jnp.maximum(accel, -v / dynamics.dt)  # brake to a stop, never into reverse
+    valid = now.valid & ff_valid
+    action = jnp.stack([accel, curvature], -1)
+    return jnp.where(valid[..., None], action, 0.0), valid
+
+
+def tracking_output(state: SimState, dynamics=BicycleModel(), p: TrackingParams = TrackingParams(),
+                    controlled=None, noise=None) -> AgentOutput:
+    """The tracking expert at the current sim state; `noise` [O, 2] (or None)
+    is added to the executed action (DART-style data collection)."""
+    controlled = sdc_mask(state) if controlled is None else controlled
+    t = state.timestep
+    ref = kinematics_at(state.log_trajectory, t)
+    ref_next = kinematics_at(state.log_trajectory, jnp.minimum(t + 1, state.num_steps - 1))
+    action, valid = tracking_action(state.current, ref, ref_next, dynamics, p)
+    if noise is not None:
+        action = action + noise
+    return dynamics_output(state, dynamics, dynamics.clip(action), valid, controlled)
+
+
+def tracking_actor(dynamics=BicycleModel(), p: TrackingParams = TrackingParams(),
+                   controlled_fn=sdc_mask) -> Actor:
+    return stateless(lambda s: tracking_output(s, dynamics, p, controlled_fn(s)))
 
 
 def log_playback_actor() -> Actor:
