@@ -23,6 +23,8 @@ OUT = Path("data/synth")
 def run(params, args):
     p = params.synth
     counts = {"train": p.num_train, "validation": p.num_validation}
+    if p.num_dev:
+        counts["dev"] = p.num_dev
     written = {}
     with atomic_dir(OUT) as tmp, tqdm(total=sum(counts.values()), desc="synthesize",
                                       unit="scenario") as bar:

@@ -176,6 +176,10 @@ class Synth(Section):
     # 64 validation scenarios make one scenario 1.6% of a rate.
     num_train: int = param(1000, min=1, max=1_000_000_000)
     num_validation: int = param(64, min=1, max=1_000_000_000)
+    # data/synth/dev (generator index 2_000_000_000 + i): scenarios for
+    # choosing levers and hyperparameters, so validation only reports
+    # (docs/model.md: `-S synth.num_dev=128 -S data.womd.validation=...dev...`).
+    num_dev: int = param(0, min=0, max=1_000_000_000)
     scenarios_per_file: int = param(8, min=1)
     seed: int = param(0, min=0)
 

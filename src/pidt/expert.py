@@ -96,7 +96,8 @@ def _noisy(actor_output, noise: Noise, key, scale):
 def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_candidates: int,
                init_steps: int, num_steps: int, future_steps: int, max_edge_points: int,
                actor_builder=None, expert: str = "log_inverse",
-               tracking: agents.TrackingParams = agents.TrackingParams(), noise: Noise = Noise()):
+               tracking: agents.TrackingParams = agents.TrackingParams(), noise: Noise = Noise(),
+               policy_labels: str = "policy"):
     """A function (Scenario, policy_params, noise_key, noise_scale) -> episode
     dict for ONE scenario (vmap it).
 
@@ -107,7 +108,10 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
     With noise_scale > 0 the executed expert action carries `noise` x
     noise_scale (keyed by noise_key); the episode's "target" is always the
     noise-free expert action at each visited state, "action" what was
-    executed (for policies and noise-free experts the two are equal).
+    executed (for noise-free experts the two are equal).  For policy
+    episodes, policy_labels "policy" makes the target the policy's own action
+    (the paper: the DT learns which actions earned which return); "expert"
+    labels each visited state with the expert's action instead (DAgger).
     """
     label_model = BicycleModel(max_accel=np.inf, max_steering=np.inf)
     bicycle = isinstance(dynamics, BicycleModel)
@@ -152,7 +156,7 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
         rewards = R.reward_from_metrics(jax.tree_util.tree_map(lambda a: a[1:, None], metrics), reward_cfg, 0)
         if actor_builder is not None or bicycle:
             action, action_valid = out.action[:, sdc, :2], out.action_valid[:, sdc]
-            if actor_builder is None:
+            if actor_builder is None or policy_labels == "expert":
                 target, target_valid = expert_labels(final, t_ctrl, sdc)
                 action_valid = action_valid & target_valid
             else:
@@ -203,7 +207,7 @@ def _compiled(key, noisy: bool):
 
 
 def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=None, others=None,
-                    noise_keys=None, noise_scale=None) -> dict:
+                    noise_keys=None, noise_scale=None, policy_labels: str = "policy") -> dict:
     """Runs episodes for a batched Scenario [B]; returns numpy arrays [B, ...].
 
     Expert by default; with `actor_builder` (hashable, e.g. a
@@ -227,6 +231,7 @@ def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=No
         ("tracking", agents.TrackingParams(ro.tracking.lookahead_s, ro.tracking.min_lookahead_m,
                                            ro.tracking.time_constant_s)),
         ("noise", Noise(ro.noise.accel, ro.noise.curvature, ro.noise.correlation)),
+        ("policy_labels", policy_labels),
     )
     if noise_keys is None:
         out = _compiled(key, False)(batch_scenario, policy_params)

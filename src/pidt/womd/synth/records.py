@@ -392,13 +392,18 @@ def generate_many(seed: int, indices: Iterable[int]):
 VALIDATION_OFFSET = 1_000_000_000  # generator indices of the validation split start here
 
 
+SPLIT_STARTS = {"train": 0, "validation": VALIDATION_OFFSET, "dev": 2 * VALIDATION_OFFSET}
+
+
 def split_indices(split: str, count: int) -> range:
-    """Generator indices of a split: train 0.., validation VALIDATION_OFFSET.. (disjoint)."""
-    if split not in ("train", "validation"):
-        raise ValueError(f"split must be 'train' or 'validation', got {split!r}")
+    """Generator indices of a split: train 0.., validation VALIDATION_OFFSET..,
+    dev 2 * VALIDATION_OFFSET.. (disjoint).  dev is for choosing levers and
+    hyperparameters, so that validation only reports."""
+    if split not in SPLIT_STARTS:
+        raise ValueError(f"split must be one of {', '.join(SPLIT_STARTS)}, got {split!r}")
     if count > VALIDATION_OFFSET:
         raise ValueError(f"at most {VALIDATION_OFFSET} scenarios per split, got {count}")
-    start = 0 if split == "train" else VALIDATION_OFFSET
+    start = SPLIT_STARTS[split]
     return range(start, start + count)
 
 
