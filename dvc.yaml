@@ -92,12 +92,24 @@ stages:
       - src/pidt/data
       - src/pidt/models
       - src/pidt/sim
+      - src/pidt/closed_loop.py
+      - src/pidt/evaluate.py
+      - src/pidt/expert.py
+      - src/pidt/monitor.py
+      - src/pidt/obs.py
+      - src/pidt/policy.py
+      - src/pidt/rewards.py
+      - src/pidt/scenario_store.py
+      - src/pidt/womd
       - data/expert
+      # the held-out monitor scenarios (train.monitor_every)
+      - data/scenarios
     params:
       - model
       - train
       - obs
       - sim
+      - reward
       - evaluate.seeds
     outs:
       # Kept between runs so an interrupted stage resumes from its last
@@ -139,6 +151,8 @@ stages:
       - src/pidt/models
       - src/pidt/sim
       - src/pidt/womd
+      - src/pidt/evaluate.py
+      - src/pidt/monitor.py
       - data/scenarios
       - data/expert
       - models/stage_one
@@ -193,6 +207,7 @@ stages:
       - src/pidt/models
       - src/pidt/sim
       - src/pidt/womd
+      - src/pidt/monitor.py
       - data/scenarios
       - models/stage_one
       - models/stage_two
@@ -213,3 +228,63 @@ stages:
           cache: false
     outs:
       - reports
+
+# Learning visible: closed-loop off-road and failure (% of the held-out
+# monitor scenarios, vs IDM agents; pidt.monitor) against the training step,
+# one chart per stage and metric, one line per training seed. The y lists
+# name evaluate.seeds' runs (tests/test_runs.py checks they match params.yaml).
+plots:
+  - stage_one_dt_offroad:
+      title: Stage one DT, closed-loop off-road % on the monitor scenarios (vs IDM)
+      x: step
+      x_label: training step
+      y_label: off-road %
+      y:
+        metrics/train_dt/dt-seed-0/plots/metrics/monitor/offroad.tsv: offroad
+        metrics/train_dt/dt-seed-1/plots/metrics/monitor/offroad.tsv: offroad
+        metrics/train_dt/dt-seed-2/plots/metrics/monitor/offroad.tsv: offroad
+  - stage_one_dt_failure:
+      title: Stage one DT, closed-loop failure % on the monitor scenarios (vs IDM)
+      x: step
+      x_label: training step
+      y_label: failure %
+      y:
+        metrics/train_dt/dt-seed-0/plots/metrics/monitor/failure.tsv: failure
+        metrics/train_dt/dt-seed-1/plots/metrics/monitor/failure.tsv: failure
+        metrics/train_dt/dt-seed-2/plots/metrics/monitor/failure.tsv: failure
+  - stage_one_bc_offroad:
+      title: Stage one BC, closed-loop off-road % on the monitor scenarios (vs IDM)
+      x: step
+      x_label: training step
+      y_label: off-road %
+      y:
+        metrics/train_dt/bc-seed-0/plots/metrics/monitor/offroad.tsv: offroad
+        metrics/train_dt/bc-seed-1/plots/metrics/monitor/offroad.tsv: offroad
+        metrics/train_dt/bc-seed-2/plots/metrics/monitor/offroad.tsv: offroad
+  - stage_one_bc_failure:
+      title: Stage one BC, closed-loop failure % on the monitor scenarios (vs IDM)
+      x: step
+      x_label: training step
+      y_label: failure %
+      y:
+        metrics/train_dt/bc-seed-0/plots/metrics/monitor/failure.tsv: failure
+        metrics/train_dt/bc-seed-1/plots/metrics/monitor/failure.tsv: failure
+        metrics/train_dt/bc-seed-2/plots/metrics/monitor/failure.tsv: failure
+  - stage_two_pidt_offroad:
+      title: Stage two PiDT, closed-loop off-road % on the monitor scenarios (vs IDM)
+      x: step
+      x_label: training step
+      y_label: off-road %
+      y:
+        metrics/adapt/seed-0/plots/metrics/monitor/offroad.tsv: offroad
+        metrics/adapt/seed-1/plots/metrics/monitor/offroad.tsv: offroad
+        metrics/adapt/seed-2/plots/metrics/monitor/offroad.tsv: offroad
+  - stage_two_pidt_failure:
+      title: Stage two PiDT, closed-loop failure % on the monitor scenarios (vs IDM)
+      x: step
+      x_label: training step
+      y_label: failure %
+      y:
+        metrics/adapt/seed-0/plots/metrics/monitor/failure.tsv: failure
+        metrics/adapt/seed-1/plots/metrics/monitor/failure.tsv: failure
+        metrics/adapt/seed-2/plots/metrics/monitor/failure.tsv: failure

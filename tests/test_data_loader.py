@@ -20,6 +20,7 @@ def _episode(k):
     }
     ep = {f"obs.{f}": v.astype(np.float32) if v.dtype == np.float64 else v for f, v in obs.items()}
     ep.update(action=rng.normal(size=(S, 2)).astype(np.float32), action_valid=np.ones(S, bool),
+              target=rng.normal(size=(S, 2)).astype(np.float32),
               reward=np.ones(S, np.float32), rtg=np.arange(S, 0, -1).astype(np.float32),
               timestep=np.arange(S, dtype=np.int32), future_xy=rng.normal(size=(S, 6, 2)).astype(np.float32),
               future_mask=np.ones((S, 6), bool))
@@ -87,3 +88,22 @@ def test_worker_processes_give_the_same_batches(shards):
             np.testing.assert_array_equal(loader.get_batch(step).obs.objects, ds[step].obs.objects)
     finally:
         loader.close()
+
+
+def test_episode_sequences_hold_whole_episodes(shards):
+    """train.sequence: episode: each element is one whole episode (every step,
+    its own action tokens and targets), each episode once per epoch."""
+    from pidt.data import EpisodeSource
+
+    src = EpisodeSource(shards)
+    ds = window_dataset(src, batch_size=1, seed=0, context=5, horizon=4, sequence="episode",
+                        shuffle_obstacles=False)
+    seen = []
+    for i in range(len(src)):
+        w = ds[i]
+        assert w.mask.shape == (1, S) and bool(w.mask.all())
+        k = int(w.obs.objects[0, 0, 0, 0, 0]) // 100  # the episode's tag
+        np.testing.assert_array_equal(w.target[0], src[k]["target"])
+        np.testing.assert_array_equal(w.timestep[0], np.arange(S))
+        seen.append(k)
+    assert sorted(seen) == list(range(len(src)))

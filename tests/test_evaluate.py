@@ -188,3 +188,20 @@ def test_packed_precisions_run_closed_loop(real):
     for precision, tol in (("bfloat16", 0.1), ("int8", 0.2)):  # metres over 80 steps
         gap = np.abs(paths[precision] - paths["float32"]).max()
         assert 0 < gap < tol, (precision, gap)
+
+
+def test_route_progress_leaves_out_a_standing_sdc():
+    """A standing SDC has no logged route: its route progress is undefined
+    (NaN, left out of the mean and counted), however far a policy drives;
+    a moving SDC's progress counts."""
+    from pidt.sim.scene import straight_road
+    from pidt.womd import stack_scenarios
+
+    standing = straight_road([(0, 0, 0.0, 4, 2), (30, 3, 5.0, 4, 2)])
+    moving = straight_road([(0, 0, 8.0, 4, 2), (30, 3, 5.0, 4, 2)])
+    res = E.evaluate_batch(E.constant_velocity, None, stack_scenarios([standing, moving]), others="playback")
+    assert np.isnan(res["route_progress"][0])
+    np.testing.assert_allclose(res["route_progress"][1], 1.0, atol=0.02)  # constant velocity = its log here
+    agg = E.aggregate(res)
+    assert agg["route_progress_scenarios"] == 1.0
+    np.testing.assert_allclose(agg["route_progress"], 100.0 * res["route_progress"][1], rtol=1e-6)

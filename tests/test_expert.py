@@ -120,3 +120,50 @@ def test_delta_dynamics_follows_the_log_exactly(official_scenario):
     np.testing.assert_allclose(out["sdc_xy"][0][ok, 0], log.x[sdc, 10:][ok], atol=1e-3)
     assert out["metric.log_divergence"][0][ok].max() < 1e-3
     assert out["action_valid"][0].any() and np.isfinite(out["action"][0]).all()
+
+
+def test_noisy_copies_keep_expert_labels(tmp_path, womd_dir):
+    """rollout.noise: per scenario one clean and `copies` noisy episodes; the
+    noisy ones execute label + AR(1) noise, drift off the log, and are
+    labelled with the tracking expert's action at each state they reached;
+    the data depend on (seed, scenario id, copy) only."""
+    import dataclasses
+
+    from pidt.config import from_dict
+
+    files = [str(f) for f in sorted(womd_dir.glob("*.tfrecord"))[:2]]
+    extract.extract_split(files, tmp_path / "scenarios", 1.0, max_num_rg_points=20000)
+    p = from_dict(Params, {"rollout": {"expert": "tracking", "batch_size": 4,
+                                       "noise": {"copies": 2}}})
+    man = expert.run_expert_dataset(tmp_path / "scenarios", tmp_path / "expert", p)
+    assert man["noise_copy"] == [0, 1, 2, 0, 1, 2] and man["scenario_ids"][0] == man["scenario_ids"][2]
+    eps = [a for a, _ in episodes.iter_episodes(sorted((tmp_path / "expert").glob("*.array_record")))]
+    clean, noisy = eps[0], eps[1]
+    ok = clean["action_valid"]
+    np.testing.assert_array_equal(clean["action"][ok], clean["target"][ok])
+    assert np.abs(noisy["action"] - noisy["target"])[noisy["action_valid"]].mean() > 0.1
+    drift = lambda ep: ep["metric.log_divergence"][1:].mean()  # noqa: E731
+    assert drift(noisy) > 3 * drift(clean)
+    # Labels are the tracking expert's action at the visited states (rebuilt
+    # here from the episode's recorded SDC states and the scenario's log).
+    from pidt.scenario_store import read_scenario_dir
+    from pidt.sim.dynamics import BicycleModel, Kinematics, kinematics_at
+
+    sc = next(iter(read_scenario_dir(tmp_path / "scenarios"))).scenario
+    sdc = int(np.argmax(np.asarray(sc.object_metadata.is_sdc)))
+    ks = np.arange(0, 79, 13)
+    v = noisy["obs.sdc"][ks, -1, 3]
+    yaw = noisy["sdc_yaw"][ks]
+    now = Kinematics(noisy["sdc_xy"][ks, 0], noisy["sdc_xy"][ks, 1], yaw, v * np.cos(yaw), v * np.sin(yaw),
+                     np.ones(len(ks), bool))
+    ref = jax.tree.map(lambda a: a[sdc], kinematics_at(sc.log_trajectory, 10 + ks))
+    nxt = jax.tree.map(lambda a: a[sdc], kinematics_at(sc.log_trajectory, 11 + ks))
+    label, _ = agents.tracking_action(now, ref, nxt, BicycleModel(), agents.TrackingParams())
+    np.testing.assert_allclose(noisy["target"][ks], label, atol=2e-3)
+    # Same inputs, same bytes; another noise seed, other noise.
+    again = expert.run_expert_dataset(tmp_path / "scenarios", tmp_path / "again", p)
+    assert again["return_to_go_0"] == man["return_to_go_0"]
+    other = dataclasses.replace(p, rollout=dataclasses.replace(p.rollout, noise=dataclasses.replace(
+        p.rollout.noise, seed=1)))
+    assert expert.run_expert_dataset(tmp_path / "scenarios", tmp_path / "other", other)[
+        "return_to_go_0"]["per_episode"][1] != man["return_to_go_0"]["per_episode"][1]

@@ -54,6 +54,13 @@ def test_manifest_and_subset(stage_run):
     assert manifest["record_layout"]["version"] == scenario_store.SCENARIO_VERSION
     shards = sorted(p.name for p in (stage_run / "data" / "scenarios" / "train").iterdir())
     assert shards == sorted(s["shard"] for s in train["sources"] if s["shard"])
+    # The monitor split: held-out training-split scenarios, none in the training subset,
+    # taken from the first files until extract.monitor_scenarios (16) are found.
+    monitor = manifest["splits"]["monitor"]
+    assert monitor["num_scenarios"] >= 16 and not set(monitor["scenario_ids"]) & set(train["scenario_ids"])
+    assert set(monitor["scenario_ids"]) < set(val["scenario_ids"])  # (both globs are the same files here)
+    held_out = [s for s in val["scenario_ids"] if not scenario_store.in_subset(s, 0.2)]
+    assert monitor["scenario_ids"] == held_out[:len(monitor["scenario_ids"])]
 
 
 def test_subset_is_stable_under_reordering_and_resharding(tmp_path, womd_dir):

@@ -65,3 +65,34 @@ def test_observe_rollout_matches_stepwise(observe):
     many = O.observe_rollout(final, ctx, jnp.array([10, 30]), CFG)
     one = observe(final.replace(timestep=jnp.int32(30)))
     np.testing.assert_allclose(many.objects[1], one.objects, atol=1e-5)
+
+
+def test_polyline_stride_keeps_each_polylines_first_and_every_kth_point():
+    import jax.numpy as jnp
+
+    from pidt.obs import polyline_stride_mask
+
+    ids = jnp.array([7, 7, 7, 7, 7, 3, 9, 9, 9, 9])  # polylines of 5, 1 and 4 points
+    np.testing.assert_array_equal(polyline_stride_mask(ids, 2),
+                                  [1, 0, 1, 0, 1, 1, 1, 0, 1, 0])
+    np.testing.assert_array_equal(polyline_stride_mask(ids, 4), [1, 0, 0, 0, 1, 1, 1, 0, 0, 0])
+    assert bool(polyline_stride_mask(ids, 1).all())
+
+
+def test_roadgraph_stride_reaches_further(official_scenario):
+    """The 300 nearest points of the full 0.5 m-sampled roadgraph span ~10 m
+    around the SDC; every 4th point of each polyline spans about 4x that."""
+    import jax
+
+    from pidt import obs as O
+    from pidt.obs_types import ObsConfig
+    from pidt.sim.state import count_road_edges, reset
+
+    state = reset(official_scenario.scenario, count_road_edges(official_scenario.scenario.roadgraph_points))
+    reach = {}
+    for stride in (1, 4):
+        cfg = ObsConfig(roadgraph_stride=stride)
+        o = jax.jit(lambda s: O.observe(s, O.prepare(s, cfg), cfg))(state)
+        xy = np.asarray(o.roadgraph[..., :2])[np.asarray(o.roadgraph_mask)]
+        reach[stride] = np.abs(xy).max()
+    assert reach[4] > 1.6 * reach[1]

@@ -191,3 +191,19 @@ def test_controller_precisions():
         err = np.abs(episode(ctrl) - reference) / bounds
         assert err.max() < tol, (precision, err.max())
         assert err.max() > 0, precision
+
+
+def test_expert_target_return_is_the_noise_free_experts_mean(tmp_path):
+    import json
+
+    import pytest
+
+    from pidt.closed_loop import resolve_target_return
+
+    manifest = tmp_path / "manifest.json"
+    manifest.write_text(json.dumps({"return_to_go_0": {"per_episode": [70.0, -5.0, 60.0, 10.0]},
+                                    "noise_copy": [0, 1, 0, 1]}))
+    assert resolve_target_return("expert", manifest) == 65.0  # the noisy copies' returns are left out
+    assert resolve_target_return(42, manifest) == 42.0
+    with pytest.raises(FileNotFoundError, match="manifest"):
+        resolve_target_return("expert", tmp_path / "missing.json")

@@ -206,3 +206,21 @@ def test_weights_hash_is_by_content():
     moved = np.array(leaves[-1])
     moved.flat[0] += np.float32(1e-3)
     assert runs.weights_hash(jax.tree.unflatten(treedef, leaves[:-1] + [moved])) != runs.weights_hash(a)
+
+
+def test_dvc_yaml_monitor_plots_overlay_every_training_seed(repo_root):
+    """The top-level plots draw one line per seed of evaluate.seeds, x = the training step."""
+    import yaml
+
+    from pidt.config import load_params
+
+    seeds = load_params(repo_root / "params.yaml").evaluate.seeds
+    plots = yaml.safe_load((repo_root / "dvc.yaml").read_text())["plots"]
+    assert plots, "dvc.yaml has no top-level plots"
+    for entry in plots:
+        (name, spec), = entry.items()
+        assert spec["x"] == "step", name
+        files = list(spec["y"])
+        assert len(files) == len(seeds), (name, files)
+        for seed, f in zip(seeds, files):
+            assert f"seed-{seed}/" in f and f.endswith(f"/monitor/{spec['y'][f]}.tsv"), (name, f)

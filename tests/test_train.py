@@ -42,13 +42,39 @@ def _leaves(net):
 
 
 def test_action_loss_is_bound_scaled_masked_and_clips_targets():
-    bounds = jnp.array([6.0, 0.3])
+    from pidt.models.dt import DTConfig
+
+    cfg = DTConfig()  # bounds (6, 0.3)
     pred = jnp.zeros((1, 2, 2))
     target = jnp.array([[[3.0, 0.0], [100.0, 100.0]]])
-    loss = train.action_loss(pred, target, jnp.array([[True, False]]), bounds)
+    loss = train.action_loss(pred, target, jnp.array([[True, False]]), cfg, kind="bounds")
     np.testing.assert_allclose(loss, 0.5**2 / 2, rtol=1e-6)  # (3/6)^2 over two components
-    loss = train.action_loss(pred, target, jnp.array([[False, True]]), bounds)
+    loss = train.action_loss(pred, target, jnp.array([[False, True]]), cfg, kind="bounds")
     np.testing.assert_allclose(loss, 1.0, rtol=1e-6)  # clipped to the bounds: (6/6)^2, (0.3/0.3)^2
+
+
+def test_asinh_and_yaw_rate_losses_weigh_small_curvatures():
+    """asinh(a / action_scale): a lane-keeping curvature error of 0.005 1/m
+    costs as much as a 0.5 m/s^2 acceleration error (scale (1, 0.01)); under
+    the bounds loss it costs 1/25 of that. yaw_rate: the same curvature
+    error costs nothing at standstill and the asinh cost at 10 m/s."""
+    import dataclasses
+
+    from pidt.models.dt import DTConfig
+
+    cfg = dataclasses.replace(DTConfig(), action_scale=(1.0, 0.01))
+    zero = jnp.zeros((1, 1, 2))
+    curv, acc = jnp.array([[[0.0, 0.005]]]), jnp.array([[[0.5, 0.0]]])
+    loss = lambda p, t, kind, v=None: float(train.step_action_loss(p, t, cfg, v, kind)[0, 0])  # noqa: E731
+    np.testing.assert_allclose(loss(zero, curv, "asinh"), loss(zero, acc, "asinh"), rtol=1e-6)
+    np.testing.assert_allclose(loss(zero, curv, "asinh"), np.arcsinh(0.5) ** 2 / 2, rtol=1e-6)
+    np.testing.assert_allclose(loss(zero, curv, "bounds") * 25, loss(zero, acc, "bounds"), rtol=1e-4)
+    np.testing.assert_allclose(loss(zero, curv, "yaw_rate", jnp.array([[0.0]])), 0.0, atol=1e-12)
+    np.testing.assert_allclose(loss(zero, curv, "yaw_rate", jnp.array([[10.0]])), loss(zero, curv, "asinh"),
+                               rtol=1e-6)
+    # Targets are clipped to the bounds before the transform.
+    np.testing.assert_allclose(loss(zero, jnp.array([[[100.0, 0.0]]]), "asinh"), np.arcsinh(6.0) ** 2 / 2,
+                               rtol=1e-6)
 
 
 def test_loss_falls_on_a_fixed_batch(tmp_path):
@@ -135,3 +161,22 @@ def test_data_parallel_step_matches_one_device():
     np.testing.assert_allclose(out["2"]["loss"], out["1"]["loss"], rtol=1e-5)
     for a, b in zip(out["1"]["params"], out["2"]["params"]):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+
+
+def test_monitor_runs_every_monitor_every_steps_and_at_the_end(tmp_path):
+    """fit logs the monitor's closed-loop numbers under monitor/<name>, with the
+    training step on the x axis, every train.monitor_every steps and at the end."""
+    from dvclive import Live
+    from flax import nnx
+
+    def head_norm(net):  # a real function of the current weights
+        return {"head_norm": float(jnp.linalg.norm(nnx.state(net.dt.action_head)["kernel"][...]))}
+
+    with Live(dir=str(tmp_path / "live"), save_dvc_exp=False, dvcyaml=None) as live:
+        _fit(_params(steps=5, monitor_every=2, lr=1e-2), _batches, tmp_path / "ckpt", live=live,
+             monitor=head_norm)
+    rows = (tmp_path / "live" / "plots" / "metrics" / "monitor" / "head_norm.tsv").read_text().split("\n")
+    steps = [int(r.split("\t")[0]) for r in rows[1:] if r]
+    norms = [float(r.split("\t")[1]) for r in rows[1:] if r]
+    assert rows[0].startswith("step") and steps == [2, 4, 5]
+    assert len(set(norms)) == 3  # the weights it saw were the current ones

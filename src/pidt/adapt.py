@@ -160,6 +160,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     from pidt.data import EpisodeSource
     from pidt.scenario_store import read_scenario_dir
     from pidt.models.build import build_model
+    from pidt.monitor import maybe_monitor
     from pidt.train import fit, restore_model, step_action_loss
 
     a = params.adapt
@@ -203,7 +204,9 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
         net = build_model(p)
         net.dt = stage_one.dt
     init_net = net
-    builder, _ = closed_loop.dt_policy(net, p, target_return=a.explore_target_return)
+    builder, _ = closed_loop.dt_policy(net, p, target_return=closed_loop.resolve_target_return(
+        a.explore_target_return, Path(expert_dir) / "manifest.json"))
+    monitor = maybe_monitor(p)
     context, horizon = p.model.context, p.model.phnn.horizon
     shuffle = ShuffleObstacleOrder()
 
@@ -269,7 +272,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 parsed = [scenarios[sid] for sid in batch_ids]
                 padded = parsed + [parsed[-1]] * (size - len(parsed))
                 out = expert.expert_episodes(stack_scenarios([x.scenario for x in padded]), p, builder, weights,
-                                             others="playback")
+                                             others="playback", policy_labels=a.explore_labels)
                 for x, ep in zip(parsed, episodes.split_batch(out, len(parsed))):
                     uid = st.next_uid
                     st.next_uid += 1
@@ -304,6 +307,12 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 st.train_step += a.iterations
                 round_log.update({f"train/{k}": v for k, v in result.metrics.items()})
                 round_log["train/hes_share"] = drawn["hes"] / max(drawn["windows"], 1)
+                every = p.train.monitor_every
+                last = r == len(rounds(params)) - 1
+                if monitor is not None and (last or st.train_step // every > (st.train_step - a.iterations) // every):
+                    round_log.update({f"monitor/{k}": v for k, v in monitor(net).items()})
+            # x axis of every curve: stage two's training step at the end of the round
+            live.step = st.train_step
             round_log["buffers/d_traj_episodes"] = len(traj.uids)
             round_log["buffers/hes_single"] = len(single)
             for k, v in round_log.items():

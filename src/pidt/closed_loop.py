@@ -9,9 +9,12 @@ compile once per network architecture, with the weights as arguments.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 from flax import nnx
 
 from pidt import obs as O
@@ -49,12 +52,32 @@ class DTPolicy:
         )
 
 
-def dt_policy(net, params, target_return: float | None = None,
+EXPERT_MANIFEST = Path("data/expert/manifest.json")
+
+
+def resolve_target_return(value, manifest: Path = EXPERT_MANIFEST) -> float:
+    """A return-to-go target: a number as given, or "expert" = the mean
+    initial return g_0 of the noise-free expert episodes (the rollout
+    stage's manifest): what the expert itself earns, rather than the 80 of a
+    perfect episode that few scenarios allow."""
+    if value != "expert":
+        return float(value)
+    try:
+        m = json.loads(Path(manifest).read_text())
+    except (OSError, ValueError) as exc:
+        raise FileNotFoundError(f"target return 'expert' needs the expert episodes' manifest: {exc}") from None
+    g0 = np.asarray(m["return_to_go_0"]["per_episode"], np.float64)
+    clean = np.asarray(m.get("noise_copy", [0] * len(g0))) == 0
+    return float(g0[clean].mean())
+
+
+def dt_policy(net, params, target_return: float | str | None = None,
               precision: str = "float32") -> tuple[DTPolicy, Any]:
     """(builder, weights) for a PolicyNet under the run's params.
 
-    precision bfloat16 / int8: the weights are the packed ones the deployed
-    controller runs (`pidt.policy.pack_policy`)."""
+    target_return: a number or "expert" (resolve_target_return); default
+    params.policy.target_return.  precision bfloat16 / int8: the weights are
+    the packed ones the deployed controller runs (`pidt.policy.pack_policy`)."""
     layers = None
     if check_precision(precision) != "float32":
         net, layers = pack_policy(net, precision)
@@ -63,7 +86,8 @@ def dt_policy(net, params, target_return: float | None = None,
     builder = DTPolicy(
         graphdef=graphdef, obs_cfg=O.obs_config(params.obs), num_candidates=params.obs.roadgraph_candidates,
         reward_cfg=params.reward,
-        target_return=params.policy.target_return if target_return is None else target_return,
+        target_return=resolve_target_return(params.policy.target_return if target_return is None
+                                            else target_return),
         refine=params.policy.refine,
         dynamics=BicycleModel(dt=d.dt, max_accel=d.max_accel, max_steering=d.max_steering),
     )

@@ -217,20 +217,24 @@ class Obs(Section):
 @dataclass(frozen=True)
 class Tracking(Section):
     # Gains of the tracking expert (pidt.sim.agents.tracking_action).
-    lookahead_s: float = param(1.0, gt=0.0)  # lateral pure-pursuit lookahead, L = max(min, v * this)
+    # Lateral: head for the logged path L = max(min_lookahead_m, v * lookahead_s) ahead.
+    lookahead_s: float = param(1.5, gt=0.0)
     min_lookahead_m: float = param(3.0, gt=0.0)
-    time_constant_s: float = param(1.0, gt=0.0)  # longitudinal return to the logged position and speed
+    # Longitudinal: an along-track offset from the log decays with this time constant.
+    time_constant_s: float = param(2.0, gt=0.0)
 
 
 @dataclass(frozen=True)
 class RolloutNoise(Section):
-    # DART-style recovery data: `copies` extra episodes per scenario whose
-    # executed expert action carries AR(1) noise; their labels stay the
-    # expert's action at each visited state. copies 0 = the paper's data.
+    # DART-style recovery data (rollout.expert tracking): `copies` extra
+    # episodes per scenario in which the expert tracks its log shifted
+    # sideways and sped up by an AR(1) process (pidt.expert.Noise), while
+    # their labels stay the expert's action back toward the log at each
+    # visited state. copies 0 = the paper's data.
     copies: int = param(0, min=0)
-    accel: float = param(1.0, min=0.0)  # sigma, m/s^2
-    curvature: float = param(0.02, min=0.0)  # sigma, 1/m
-    correlation: float = param(0.9, min=0.0, lt=1.0)  # AR(1) coefficient per 0.1 s step
+    lateral: float = param(0.7, min=0.0)  # sigma, m
+    speed: float = param(0.3, min=0.0)  # sigma, m/s
+    correlation: float = param(0.97, min=0.0, lt=1.0)  # AR(1) coefficient per 0.1 s step
     seed: int = param(0, min=0)
 
 
@@ -253,9 +257,9 @@ class Rollout(Section):
     noise: RolloutNoise = field(default_factory=RolloutNoise)
 
     def _validate(self, prefix: str) -> None:
-        if self.noise.copies and self.dynamics != "bicycle":
-            raise ConfigError(f"{_join(prefix, 'noise.copies')}: action noise needs rollout.dynamics "
-                              f"bicycle, not {self.dynamics!r}")
+        if self.noise.copies and (self.dynamics != "bicycle" or self.expert != "tracking"):
+            raise ConfigError(f"{_join(prefix, 'noise.copies')}: noisy copies need rollout.expert "
+                              f"tracking and rollout.dynamics bicycle, not {self.expert!r} / {self.dynamics!r}")
 
 
 # ---- Model, PHNN, training and policy (pidt.models, pidt.train, pidt.policy)
@@ -399,7 +403,8 @@ class Policy(Section):
     # Return-to-go the closed-loop policy is conditioned on at the first
     # step (then decreased by each received reward, as in the DT paper):
     # 80 asks for the imitation reward on every step.
-    target_return: float = 80.0
+    # "expert": the mean g_0 of the noise-free expert episodes (data/expert).
+    target_return: Union[float, Literal["expert"]] = 80.0
     # Apply the PHNN-refined action (when the model has a PHNN).
     refine: bool = True
 
@@ -428,7 +433,12 @@ class Adapt(Section):
     lr: float = param(1e-4, gt=0.0)
     warmup_steps: int = param(20, min=0)
     # Return-to-go that exploration rollouts are conditioned on.
-    explore_target_return: float = 80.0
+    explore_target_return: Union[float, Literal["expert"]] = 80.0
+    # What exploration episodes are labelled with: "policy" = the policy's
+    # own actions (the paper: the DT learns which actions earned which
+    # return); "expert" = the expert's action at each visited state (DAgger;
+    # with rollout.expert tracking, a correction back to the log).
+    explore_labels: Literal["policy", "expert"] = "policy"
     hes: Hes = field(default_factory=Hes)
 
 

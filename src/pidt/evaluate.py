@@ -7,7 +7,10 @@ Per scenario (SDC only, steps t0+1 .. t0+80, i.e. the simulated states):
   kinematic_infeasibility  1 if any transition exceeds the bicycle bounds
   failure        collision or offroad
   ade            mean distance to its logged position over steps where both are valid
-  route_progress SDC progress along its logged path at the last step (docs/sim.md)
+  route_progress SDC progress along its logged path at the last step (docs/sim.md);
+                 undefined (NaN, left out of the mean and counted) where the
+                 logged path after the start is shorter than MIN_ROUTE_M: a
+                 ratio over a standing SDC's centimetres of jitter means nothing
 plus the matching step rates.  Rates in the reports are the share of
 scenarios (in %), as Waymax's benchmark reports episodes with an event.
 """
@@ -29,14 +32,27 @@ from pidt.sim.state import reset
 EVAL_METRICS = ("overlap", "offroad", "log_divergence", "kinematic_infeasibility", "sdc_progress")
 SCENARIO_KEYS = ("offroad", "collision", "kinematic_infeasibility", "failure", "ade", "route_progress",
                  "offroad_step_rate", "collision_step_rate", "final_displacement")
+# Route progress needs a route: the logged SDC path from the start of the
+# simulated segment on must be at least a car length (it averages 0.6 m/s
+# over the 8 s); shorter ones (a standing SDC) are excluded and counted.
+MIN_ROUTE_M = 5.0
 
 # actor_builder(policy_params) -> Actor controlling the SDC; built inside jit
 # so that learned weights are arguments, not constants.
 ActorBuilder = Callable[[Any], agents.Actor]
 
 
-def scenario_summary(m: dict, sdc_valid) -> dict:
-    """Per-scenario numbers from SDC metrics [S+1] (index 0 = the start state)."""
+def logged_path_length(log, sdc, t0):
+    """Arc length (m) of the SDC's valid logged positions from step t0 on."""
+    x, y, v = log.x[sdc], log.y[sdc], log.valid[sdc]
+    keep = v & (jnp.arange(x.shape[-1]) >= t0)
+    seg = jnp.sqrt(jnp.diff(x) ** 2 + jnp.diff(y) ** 2)
+    return jnp.sum(jnp.where(keep[1:] & keep[:-1], seg, 0.0))
+
+
+def scenario_summary(m: dict, sdc_valid, route_length=jnp.inf) -> dict:
+    """Per-scenario numbers from SDC metrics [S+1] (index 0 = the start state);
+    route_length: the logged path length after the start (logged_path_length)."""
     sim = lambda name: (m[name].value[1:], m[name].valid[1:])
     ov, ov_ok = sim("overlap")
     off, _ = sim("offroad")
@@ -54,7 +70,7 @@ def scenario_summary(m: dict, sdc_valid) -> dict:
         "kinematic_infeasibility": anyv(kim, kim_ok),
         "failure": jnp.maximum(offroad, collision),
         "ade": jnp.sum(jnp.where(div_ok, div, 0.0)) / jnp.maximum(jnp.sum(div_ok), 1),
-        "route_progress": jnp.where(prog_ok, prog, jnp.nan),
+        "route_progress": jnp.where(prog_ok & (route_length >= MIN_ROUTE_M), prog, jnp.nan),
         "offroad_step_rate": rate(off, off_ok),
         "collision_step_rate": rate(ov, ov_ok),
         "final_displacement": jnp.where(last_ok >= 0, div[jnp.maximum(last_ok, 0)], jnp.nan),
@@ -71,7 +87,8 @@ def _compiled(actor_builder: ActorBuilder, others: str, init_steps: int, num_ste
         sdc = state.sdc_index
         m = object_metrics_over_time(out.final_state, sdc, out.timesteps, EVAL_METRICS, init_steps)
         traj = out.final_state.sim_trajectory
-        res = scenario_summary(m, traj.valid[sdc, out.timesteps])
+        res = scenario_summary(m, traj.valid[sdc, out.timesteps],
+                               logged_path_length(state.log_trajectory, sdc, init_steps - 1))
         if keep_paths:
             res["sdc_xy"] = jnp.stack([traj.x[sdc, out.timesteps], traj.y[sdc, out.timesteps]], -1)
             res["overlap_steps"] = m["overlap"].value
@@ -114,6 +131,8 @@ def aggregate(per_scenario: dict) -> dict:
         v = np.asarray(per_scenario[k], np.float64)
         mean = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
         out[k] = 100.0 * mean if k in pct or k == "route_progress" else mean
+    # How many scenarios the route-progress mean is over (the others have no route).
+    out["route_progress_scenarios"] = float(np.isfinite(np.asarray(per_scenario["route_progress"])).sum())
     return out
 
 

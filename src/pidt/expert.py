@@ -62,18 +62,20 @@ def edge_table_size(roadgraph) -> int:
 
 @dataclasses.dataclass(frozen=True)
 class Noise:
-    """DART-style action noise on the executed expert action: an AR(1)
-    process per episode, eps_{t+1} = rho eps_t + sqrt(1 - rho^2) sigma n_t,
-    so the states drift off the log (slowly, for rho near 1) while every
-    label stays the expert's action at the state reached."""
+    """DART-style perturbation of the tracking expert's data collection: the
+    executed action tracks the log shifted sideways by eps_lat (m) and driven
+    eps_speed (m/s) faster, with eps an AR(1) process per episode,
+    eps_{t+1} = rho eps_t + sqrt(1 - rho^2) sigma n_t, so the states wander
+    off the log as a drifting learner would, while every label stays the
+    expert's action back toward the unshifted log at the state reached."""
 
-    accel: float = 0.0  # sigma, m/s^2
-    curvature: float = 0.0  # sigma, 1/m
+    lateral: float = 0.0  # sigma, m
+    speed: float = 0.0  # sigma, m/s
     correlation: float = 0.0  # rho per 0.1 s step
 
     @property
     def sigma(self):
-        return jnp.array([self.accel, self.curvature], jnp.float32)
+        return jnp.array([self.lateral, self.speed], jnp.float32)
 
 
 def _noisy(actor_output, noise: Noise, key, scale):
@@ -105,10 +107,11 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
     rollouts of the online loop); None = the expert through `dynamics`:
     "log_inverse" (the paper's inverse kinematics toward the log's next
     state) or "tracking" (agents.tracking_action: back toward the log).
-    With noise_scale > 0 the executed expert action carries `noise` x
-    noise_scale (keyed by noise_key); the episode's "target" is always the
-    noise-free expert action at each visited state, "action" what was
-    executed (for noise-free experts the two are equal).  For policy
+    With noise_scale > 0 the tracking expert tracks a path perturbed by
+    `noise` x noise_scale (keyed by noise_key, class Noise); the episode's
+    "target" is always the unperturbed expert's action at each visited
+    state, "action" what was executed (for noise-free experts the two are
+    equal).  For policy
     episodes, policy_labels "policy" makes the target the policy's own action
     (the paper: the DT learns which actions earned which return); "expert"
     labels each visited state with the expert's action instead (DAgger).
@@ -120,12 +123,8 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
 
     def expert_output(state, eps):
         if expert == "tracking":
-            return agents.tracking_output(state, dynamics, tracking, noise=eps)
-        if eps is None:
-            return agents.expert_output(state, dynamics)
-        nxt = kinematics_at(state.log_trajectory, jnp.minimum(state.timestep + 1, state.num_steps - 1))
-        action, valid = dynamics.inverse(state.current, nxt)
-        return agents.dynamics_output(state, dynamics, action + eps, valid, agents.sdc_mask(state))
+            return agents.tracking_output(state, dynamics, tracking, offset=eps)
+        return agents.expert_output(state, dynamics)
 
     def expert_labels(final, t_ctrl, sdc):
         """The noise-free expert action at each visited state (from the finished rollout)."""
@@ -142,7 +141,7 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
         state = reset(scenario, max_edge_points, init_steps)
         if actor_builder is not None:
             sdc_actor = actor_builder(policy_params)
-        elif noise_key is not None and bicycle:
+        elif noise_key is not None and bicycle and expert == "tracking":
             sdc_actor = _noisy(expert_output, noise, jax.random.wrap_key_data(noise_key), noise_scale)
         else:
             sdc_actor = agents.stateless(lambda s: expert_output(s, None))
@@ -230,7 +229,7 @@ def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=No
         ("expert", ro.expert),
         ("tracking", agents.TrackingParams(ro.tracking.lookahead_s, ro.tracking.min_lookahead_m,
                                            ro.tracking.time_constant_s)),
-        ("noise", Noise(ro.noise.accel, ro.noise.curvature, ro.noise.correlation)),
+        ("noise", Noise(ro.noise.lateral, ro.noise.speed, ro.noise.correlation)),
         ("policy_labels", policy_labels),
     )
     if noise_keys is None:

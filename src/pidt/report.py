@@ -3,6 +3,8 @@ Tables I-III, the paper's numbers beside them."""
 
 from __future__ import annotations
 
+from pidt.evaluate import MIN_ROUTE_M
+
 # Paper numbers (mean, std): off-road %, collision %, kinematic infeasibility %, ADE m, route progress %.
 PAPER_TABLE2 = {  # vs IDM agents
     "BC (bicycle)": ((13.59, 12.71), (11.20, 5.34), (0.00, 0.00), (3.60, 1.11), (137.11, 33.78)),
@@ -34,6 +36,13 @@ def ablation_name(adapt) -> str:
     return " + ".join(parts) if len(parts) > 1 else "PiDT (stage two, expert data only)"
 
 
+def _route_count(results) -> str:
+    """The number of scenarios the route-progress means are over (the same for every policy)."""
+    counts = {round(r["route_progress_scenarios"]["mean"]) for o in results.values() for r in o.values()
+              if "route_progress_scenarios" in r}
+    return "/".join(str(c) for c in sorted(counts)) if counts else "all"
+
+
 def _ms(v) -> str:
     if isinstance(v, dict):
         return f"{v['mean']:.2f} ± {v['std']:.2f}"
@@ -52,7 +61,10 @@ def render(results: dict, labels: dict, adapt, num_scenarios: int, seeds, data_n
         "",
         f"This run: {num_scenarios} validation scenarios, {rollout_steps} steps, no early termination; learned "
         f"policies trained with seeds {list(seeds)} (mean ± std over seeds). {data_note}",
-        "Rates are the share of scenarios with at least one event (%). Paper numbers are on the "
+        "Rates are the share of scenarios with at least one event (%). Route progress is the mean over "
+        f"the scenarios whose logged SDC path after the start is at least {MIN_ROUTE_M:g} m long "
+        f"({_route_count(results)} of {num_scenarios}; a standing SDC has no route to make progress "
+        "on). Paper numbers are on the "
         "whole WOMD v1.2 validation split; numbers from a different dataset or a CPU-sized model "
         "are not comparable in value, only in layout.",
         "",

@@ -31,6 +31,7 @@ ends bit-identical to an uninterrupted one.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import re
@@ -301,7 +302,8 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
     tx = make_optimizer(tcfg)
     net = build_model(params, obs_cfg=obs_cfg)
     graphdef, state = init_state(net, tx)
-    meta = {"model": params.model.as_dict()}
+    # As JSON stores it (tuples become lists), so a restored meta compares equal.
+    meta = {"model": json.loads(json.dumps(params.model.as_dict()))}
 
     mngr = checkpoint_manager(checkpoint_dir, tcfg.keep_checkpoints)
     resumed_from = mngr.latest_step()

@@ -56,3 +56,14 @@ def test_any_leading_shape_gives_per_element_tokens():
     batched = enc(obs)
     one = enc(jax.tree.map(lambda a: a[1, 2], obs))
     np.testing.assert_allclose(batched[1, 2], one, atol=1e-5)
+
+
+def test_asinh_position_encoding_resolves_lane_offsets_and_far_goals():
+    from pidt.models.encoder import encode_position
+
+    v = np.array([0.5, 1.0, 150.0])
+    lin, asn = np.asarray(encode_position(v, "linear", 50.0)), np.asarray(encode_position(v, "asinh", 5.0))
+    np.testing.assert_allclose(lin, v / 50.0)
+    np.testing.assert_allclose(asn, np.arcsinh(v / 5.0))
+    assert asn[1] - asn[0] > 9 * (lin[1] - lin[0])  # a 0.5 m lateral step: ten times the resolution
+    assert asn[2] < 5.0  # while a goal 150 m away stays O(1)

@@ -60,3 +60,63 @@ def test_idm_brakes_for_a_stopped_leader_and_accelerates_when_free():
 def test_idm_excludes_objects_overlapping_at_step_zero():
     st = _reset([(-100, 0, 5, 4, 2), (0, 0, 10, 4, 2), (2, 0.5, 10, 4, 2), (40, 0, 10, 4, 2)])
     np.testing.assert_array_equal(sim.idm_controlled_mask(st), [False, False, False, True])
+
+
+def _kin(x, y, yaw, speed):
+    """Kinematics of one object (arrays [1]) moving along its yaw."""
+    from pidt.sim.dynamics import Kinematics
+
+    a = lambda v: np.asarray([v], np.float32)  # noqa: E731
+    return Kinematics(a(x), a(y), a(yaw), a(speed * np.cos(yaw)), a(speed * np.sin(yaw)), np.asarray([True]))
+
+
+def test_tracking_expert_on_the_log_is_the_log_inverse():
+    from pidt.sim.agents import tracking_action
+    from pidt.sim.dynamics import BicycleModel
+
+    # The log accelerates at 1 m/s^2 along a circle of curvature 0.02.
+    bike = BicycleModel()
+    ref = _kin(0.0, 0.0, 0.0, 10.0)
+    nxt = bike.forward(ref, np.float32([[1.0, 0.02]]), np.asarray([True]))
+    action, valid = tracking_action(ref, ref, nxt, bike)
+    expected, _ = bike.inverse_raw(ref, nxt)
+    np.testing.assert_allclose(action, expected, atol=1e-6)
+    np.testing.assert_allclose(action[0], [1.0, 0.02], atol=1e-3)
+    assert bool(valid[0])
+
+
+def test_tracking_expert_steers_and_speeds_back_to_the_log():
+    from pidt.sim.agents import TrackingParams, tracking_action
+    from pidt.sim.dynamics import BicycleModel
+
+    bike, p = BicycleModel(), TrackingParams(lookahead_s=1.0, min_lookahead_m=3.0, time_constant_s=1.0)
+    ref, nxt = _kin(0.0, 0.0, 0.0, 10.0), _kin(1.0, 0.0, 0.0, 10.0)  # straight, constant speed
+    travel = 10.0 * 0.1
+    # 1 m left of the log, parallel: head for the path L = 10 m ahead; no speed change.
+    left = tracking_action(_kin(0.0, 1.0, 0.0, 10.0), ref, nxt, bike, p)[0][0]
+    np.testing.assert_allclose(left, [0.0, -np.arctan2(1.0, 10.0) / travel], atol=1e-6)
+    right = tracking_action(_kin(0.0, -1.0, 0.0, 10.0), ref, nxt, bike, p)[0][0]
+    np.testing.assert_allclose(right, -left, atol=1e-6)
+    # On the path but heading 0.1 rad to the left: turn back to the log's heading.
+    turned = tracking_action(_kin(0.0, 0.0, 0.1, 10.0), ref, nxt, bike, p)[0][0]
+    np.testing.assert_allclose(turned[1], -0.1 / travel, atol=1e-5)
+    # 2 m behind the log at its speed: aim at 2 m/s faster (e_x / tau).
+    behind = tracking_action(_kin(-2.0, 0.0, 0.0, 10.0), ref, nxt, bike, p)[0][0]
+    np.testing.assert_allclose(behind[0], 2.0 / 0.1, atol=1e-4)
+    # Far ahead at a crawl: brake to a stop within the step, never into reverse.
+    ahead = tracking_action(_kin(30.0, 0.0, 0.0, 0.5), ref, nxt, bike, p)[0][0]
+    np.testing.assert_allclose(ahead[0], -0.5 / 0.1, atol=1e-5)
+
+
+def test_tracking_actor_recovers_from_a_lateral_offset():
+    """Closed loop: started 1.5 m beside its straight log, the tracking expert
+    converges back onto it, while the log-inverse expert runs parallel."""
+    from pidt.sim.agents import tracking_actor
+
+    st = _reset([(0, 0, 8, 4, 2)])
+    cur = st.sim_trajectory
+    st = st.replace(sim_trajectory=cur.replace(y=cur.y.at[0, :11].set(1.5)))
+    run = lambda actor: jax.jit(lambda s: sim.rollout(s, actor, 60, ()))(st)  # noqa: E731
+    y_track = np.asarray(run(tracking_actor()).final_state.sim_trajectory.y[0, 70])
+    y_inverse = np.asarray(run(sim.expert_actor()).final_state.sim_trajectory.y[0, 70])
+    assert abs(y_track) < 0.1 and abs(y_inverse) > 1.0

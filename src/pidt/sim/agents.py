@@ -94,58 +94,59 @@ def expert_actor(dynamics=BicycleModel(), controlled_fn=sdc_mask) -> Actor:
 class TrackingParams:
     """Gains of the tracking expert (`tracking_action`).
 
-    Lateral: pure pursuit of the logged path linearised about it, with a
-    lookahead distance L = max(min_lookahead_m, v * lookahead_s); the error
-    dynamics are then a damped oscillator with damping 1/sqrt(2) and time
-    constant L / v.  Longitudinal: the log's acceleration plus a critically
-    damped return to the logged position and speed at the same time step,
-    with time constant `time_constant_s`."""
+    Lateral: aim at the logged path a lookahead distance
+    L = max(min_lookahead_m, v * lookahead_s) ahead, i.e. turn the log's next
+    heading by -atan(e_y / L).  Longitudinal: aim at the log's next speed
+    minus e_x / time_constant_s, so an along-track offset e_x decays with
+    that time constant."""
 
-    lookahead_s: float = 1.0
+    lookahead_s: float = 1.5
     min_lookahead_m: float = 3.0
-    time_constant_s: float = 1.0
+    time_constant_s: float = 2.0
 
 
 def tracking_action(now: Kinematics, ref: Kinematics, ref_next: Kinematics,
-                    dynamics: BicycleModel = BicycleModel(), p: TrackingParams = TrackingParams()):
+                    dynamics: BicycleModel = BicycleModel(), p: TrackingParams = TrackingParams(),
+                    offset=None):
     """A corrective bicycle action [..., 2] (unclipped) and valid [...]: from
     the state `now` back toward the logged path, for objects whose logged
     state at t is `ref` and at t+1 `ref_next`.
 
-    Feedforward is the log's own transition (the bicycle inverse ref ->
-    ref_next); feedback acts on the error in the log's frame at t: lateral
-    offset e_y and heading error e_psi steer back (curvature
-    -2 e_y / L^2 - 2 e_psi / L), along-track offset e_x and speed error set
-    the acceleration.  On the log (zero error) this is the log-inverse
+    It is the paper's inverse kinematics (the bicycle inverse from `now` to
+    the log's next state) toward a corrected next state: the log's next
+    heading turned by -atan2(e_y, L) and its next speed lowered by
+    e_x / time_constant_s, with (e_x, e_y) the offset from the log at t in
+    the log's frame.  On the log (zero offset) it is exactly the log-inverse
     expert's action; off it, it returns to the log instead of running
-    parallel to it (what DART-style recovery data needs as labels)."""
-    ff, ff_valid = dynamics.inverse_raw(ref, ref_next)
+    parallel to it (the labels DART-style recovery data need).
+
+    offset [..., 2] (lateral m, speed m/s), optional: track the log shifted
+    that far to its left and driven that much faster instead (the perturbed
+    target of noisy data collection, pidt.expert)."""
     c, s = jnp.cos(ref.yaw), jnp.sin(ref.yaw)
     dx, dy = now.x - ref.x, now.y - ref.y
     e_x, e_y = c * dx + s * dy, -s * dx + c * dy
-    e_psi = wrap_angle(now.yaw - ref.yaw)
-    v = now.speed
-    look = jnp.maximum(p.min_lookahead_m, v * p.lookahead_s)
-    curvature = ff[..., 1] - 2.0 * e_y / look**2 - 2.0 * e_psi / look
-    tau = p.time_constant_s
-    accel = ff[..., 0] + 2.0 / tau * (ref.speed - v) - e_x / tau**2
-    accel = jnp.maximum(accel, -v / dynamics.dt)  # brake to a stop, never into reverse
-    valid = now.valid & ff_valid
-    action = jnp.stack([accel, curvature], -1)
-    return jnp.where(valid[..., None], action, 0.0), valid
+    dv = 0.0
+    if offset is not None:
+        e_y, dv = e_y - offset[..., 0], offset[..., 1]
+    look = jnp.maximum(p.min_lookahead_m, now.speed * p.lookahead_s)
+    turn = -jnp.arctan2(e_y, look)
+    v_target = jnp.maximum(ref_next.speed + dv - e_x / p.time_constant_s, 0.0)
+    heading = jnp.arctan2(ref_next.vel_y, ref_next.vel_x) + turn
+    target = ref_next.replace(yaw=wrap_angle(ref_next.yaw + turn),
+                              vel_x=v_target * jnp.cos(heading), vel_y=v_target * jnp.sin(heading))
+    return dynamics.inverse_raw(now, target)
 
 
 def tracking_output(state: SimState, dynamics=BicycleModel(), p: TrackingParams = TrackingParams(),
-                    controlled=None, noise=None) -> AgentOutput:
-    """The tracking expert at the current sim state; `noise` [O, 2] (or None)
-    is added to the executed action (DART-style data collection)."""
+                    controlled=None, offset=None) -> AgentOutput:
+    """The tracking expert at the current sim state; `offset` [O, 2] (or
+    None) perturbs the path it tracks (tracking_action)."""
     controlled = sdc_mask(state) if controlled is None else controlled
     t = state.timestep
     ref = kinematics_at(state.log_trajectory, t)
     ref_next = kinematics_at(state.log_trajectory, jnp.minimum(t + 1, state.num_steps - 1))
-    action, valid = tracking_action(state.current, ref, ref_next, dynamics, p)
-    if noise is not None:
-        action = action + noise
+    action, valid = tracking_action(state.current, ref, ref_next, dynamics, p, offset)
     return dynamics_output(state, dynamics, dynamics.clip(action), valid, controlled)
 
 
