@@ -210,8 +210,13 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     context, horizon = p.model.context, p.model.phnn.horizon
     shuffle = ShuffleObstacleOrder()
 
-    def windows(keys, rng=None):
-        items = [make_window(store.get(int(u), info[int(u)]), int(e), context, horizon) for u, e in keys]
+    def windows(keys, rng=None, whole=False):
+        """Windows of `context` steps ending at each key's step; whole: each key's whole episode
+        (train.sequence episode; HES keys then select the episodes holding their windows)."""
+        if whole:
+            items = [make_window(store.get(int(u), info[int(u)]), steps - 1, steps, horizon) for u, _ in keys]
+        else:
+            items = [make_window(store.get(int(u), info[int(u)]), int(e), context, horizon) for u, e in keys]
         if rng is not None:
             items = [shuffle.random_map(w, rng) for w in items]
         return to_window({k: np.stack([w[k] for w in items]) for k in items[0]})
@@ -245,7 +250,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
             keys, n_hes = batch_keys(rng, traj, single, overall, a.hes, p.train.batch_size, steps)
             drawn["windows"] += len(keys)
             drawn["hes"] += n_hes
-            return windows(keys, rng)
+            return windows(keys, rng, whole=p.train.sequence == "episode")
 
         return get_batch
 
