@@ -35,10 +35,12 @@ synth:                     # synthetic WOMD-format scenarios (stage synthesize)
   num_validation: 64       # scenarios in data/synth/validation (disjoint generator seeds)
   scenarios_per_file: 8    # records per .tfrecord shard
   seed: 0                  # same seed -> byte-identical files
+  num_dev: 0               # data/synth/dev: lever-choosing scenarios, disjoint from train and validation
 
 extract:
   train_fraction: 0.2      # paper: a 20% subset of the training split (by hash of scenario id)
   workers: 2               # worker processes over input files
+  monitor_scenarios: 16    # held-out training-split scenarios for the closed-loop curves (train.monitor_every)
 
 obs:                       # the policy's observation (docs/observation.md)
   history: 10              # steps of SDC / obstacle history
@@ -46,12 +48,24 @@ obs:                       # the policy's observation (docs/observation.md)
   num_polylines: 30        # 30 x 10 = the paper's 300 closest roadgraph points
   points_per_polyline: 10
   roadgraph_candidates: 2000  # per-scenario preselection near the SDC's path
+  roadgraph_stride: 4      # every 4th point (2 m): the 300 nearest reach ~40 m, not ~10 m (docs/model.md)
 
 rollout:                   # expert rollouts (stage rollout)
   dynamics: bicycle        # bicycle | delta
   others: playback         # playback | idm
   batch_size: 8            # scenarios per jit(vmap) call
   future_steps: 10         # the episode's own SDC positions ahead stored per step (PHNN targets)
+  expert: tracking         # tracking | log_inverse (the paper's inverse kinematics; docs/model.md)
+  tracking:                # feedback gains of the tracking expert
+    lookahead_s: 1.5
+    min_lookahead_m: 3.0
+    time_constant_s: 2.0
+  noise:                   # DART-style recovery data: noisy copies labelled with the expert's correction
+    copies: 3              # extra episodes per scenario; 0 = the paper's data
+    lateral: 0.7           # m, sigma of the AR(1) path offset
+    speed: 0.3             # m/s
+    correlation: 0.97      # per 0.1 s step
+    seed: 0
 
 model:                     # Decision Transformer + PHNN (docs/model.md)
   size: tiny               # tiny | small | large (presets below)
@@ -60,6 +74,9 @@ model:                     # Decision Transformer + PHNN (docs/model.md)
   max_timestep: 80         # learned timestep embedding for 0..79
   return_scale: 80.0       # the return-to-go enters the model as g / return_scale
   action_token_dropout: 0.0  # training only: share of a_t tokens hidden (0 = the paper's DT)
+  action_scale: [1.0, 0.01]  # (m/s^2, 1/m): action tokens and loss use asinh(a / scale); [6, 0.3] = bounds
+  position_encoding: asinh # asinh | linear: positions enter as asinh(x / position_scale)
+  position_scale: 5.0      # m
   tiny:                    # CPU default
     width: 64
     blocks: 2
@@ -92,7 +109,9 @@ model:                     # Decision Transformer + PHNN (docs/model.md)
 
 train:                     # AdamW, linear warmup + cosine decay (paper gives none)
   steps: 1000
-  batch_size: 32           # windows per step, global over all devices
+  batch_size: 32           # sequences per step, global over all devices
+  sequence: window         # window (model.context steps, the paper) | episode (whole episode, banded mask)
+  action_loss: asinh       # asinh | bounds | yaw_rate (pidt.train.step_action_loss)
   lr: 0.0003
   end_lr_ratio: 0.1        # final lr = end_lr_ratio * lr
   warmup_steps: 50
@@ -104,6 +123,7 @@ train:                     # AdamW, linear warmup + cosine decay (paper gives no
   checkpoint_every: 200
   keep_checkpoints: 2
   log_every: 10
+  monitor_every: 500       # closed-loop monitor (off-road / failure vs step) every N steps; 0 = off
 
 policy:                    # closed-loop DT policy
   target_return: 80.0      # initial return-to-go, decreased by each reward
@@ -118,7 +138,8 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
   iterations: 100          # training steps per D_trans fill (paper: 1000)
   lr: 0.0001
   warmup_steps: 20
-  explore_target_return: 80.0  # return-to-go conditioning of exploration rollouts
+  explore_target_return: 80.0  # return-to-go of exploration rollouts: a number | expert (mean expert g_0)
+  explore_labels: policy   # policy (the paper) | expert (DAgger: the expert's correction at visited states)
   hes:                     # hybrid experience sampling (Sec. IV-C)
     enabled: true
     capacity: 512          # windows in each of D_single / D_overall
