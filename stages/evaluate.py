@@ -3,18 +3,46 @@
 Writes metrics/eval_idm.json and metrics/eval_playback.json (DVC metrics),
 reports/per_scenario.csv, reports/benchmark.md and reports/worst/ (PNG + GIF
 of the worst scenarios of the stage-two policy).
+
+Transfer: `python stages/evaluate.py --womd '../shared/data/womd/*.tfrecord'`
+scores the same trained models on other WOMD tf.Example files (e.g. real
+scenarios): transfer/benchmark.md and transfer/per_scenario.csv (--out),
+metrics/transfer/eval_*.json. reports/ is this stage's DVC output, so the
+transfer report lives beside it; the pipeline's own outputs are untouched.
 """
 
+import tempfile
 from pathlib import Path
 
 from pidt import pipeline_eval
 from pidt.stage import stage_main
 
 
+def add_arguments(parser):
+    parser.add_argument("--womd", metavar="GLOB",
+                        help="evaluate on these WOMD tf.Example files instead of data/scenarios/validation")
+    parser.add_argument("--out", type=Path, default=Path("transfer"),
+                        help="with --womd: folder for its report (default transfer; metrics go to metrics/transfer)")
+
+
 def run(params, args):
-    pipeline_eval.run_evaluation(params, Path("data/scenarios/validation"), Path("models"),
-                                 Path("metrics"), Path("reports"))
+    if not args.womd:
+        pipeline_eval.run_evaluation(params, Path("data/scenarios/validation"), Path("models"),
+                                     Path("metrics"), Path("reports"))
+        return
+    from pidt import extract
+
+    with tempfile.TemporaryDirectory() as tmp:
+        scenarios = Path(tmp) / "scenarios"
+        try:
+            extract.extract_split(args.womd, scenarios, 1.0, workers=params.extract.workers,
+                                  max_num_rg_points=params.data.max_num_rg_points, on_error=params.data.on_error,
+                                  desc="extract --womd")
+        except FileNotFoundError as exc:
+            raise SystemExit(f"--womd: {exc}") from None
+        pipeline_eval.run_evaluation(params, scenarios, Path("models"), Path("metrics") / args.out.name, args.out,
+                                     source=args.womd)
 
 
 if __name__ == "__main__":
-    raise SystemExit(stage_main(__doc__, run))
+    raise SystemExit(stage_main(__doc__, run, add_arguments=add_arguments))

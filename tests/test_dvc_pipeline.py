@@ -61,6 +61,15 @@ def test_two_experiments_and_metrics_diff(tmp_path, repo_root):
     _sh("dvc repro -q", repo, env)
     first = json.loads((repo / "metrics" / "eval_idm.json").read_text())
     assert set(first) == {"log_expert", "constant_velocity", "bc", "dt", "pidt"}
+    # Transfer evaluation of the same models on other tf.Example files (here the
+    # validation files themselves): its own report and metrics, the same numbers,
+    # and the pipeline's outputs untouched.
+    report = (repo / "reports" / "benchmark.md").read_text()
+    _sh("python stages/evaluate.py --womd 'data/synth/validation/*.tfrecord' --out transfer", repo, env)
+    assert json.loads((repo / "metrics" / "transfer" / "eval_idm.json").read_text()) == first
+    assert (repo / "reports" / "benchmark.md").read_text() == report
+    assert "Scenarios from data/synth/validation/*.tfrecord." in (repo / "transfer" / "benchmark.md").read_text()
+    shutil.rmtree(repo / "metrics" / "transfer"), shutil.rmtree(repo / "transfer")
     _sh("git add -A && git commit -qm baseline", repo, env)
     # Experiment: another stage-one learning rate. Stage two's own train section
     # (adapt.lr, ...) is unchanged, so only stage one's weights tell its persisted,

@@ -63,6 +63,16 @@ def test_manifest_and_subset(stage_run):
     assert monitor["scenario_ids"] == held_out[:len(monitor["scenario_ids"])]
 
 
+def test_monitor_without_held_out_scenarios_uses_training_ones(tmp_path, womd_dir):
+    # train_fraction 1 holds nothing out: the monitor drives the first training
+    # scenarios (from the first files, until `count` are found) instead of none.
+    files = sorted(womd_dir.glob("*.tfrecord"))[:6]
+    m = extract.extract_monitor([str(f) for f in files], tmp_path / "monitor", 1.0, 3)
+    ids = [p.scenario_id for p in scenario_store.read_scenario_dir(tmp_path / "monitor")]
+    assert m["num_scenarios"] == len(ids) >= 3 and ids == m["scenario_ids"]
+    assert m["num_files"] < len(files)
+
+
 def test_subset_is_stable_under_reordering_and_resharding(tmp_path, womd_dir):
     payloads = [p for f in sorted(womd_dir.glob("*.tfrecord"))[:12] for p in iter_records(f)]
     # Layout A: one file per record; layout B: the records reversed, in 3 files of 4.

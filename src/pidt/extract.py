@@ -128,15 +128,18 @@ def extract_monitor(patterns, out_dir: Path, train_fraction: float, count: int, 
     """At least `count` scenarios of the training files that are NOT in the
     training subset (hash range [train_fraction, 1)), from the first files in
     sorted order: held-out scenarios for monitoring training in closed loop,
-    found without reading the whole split."""
+    found without reading the whole split. With train_fraction 1 nothing is
+    held out, and the monitor drives training scenarios instead (still a
+    closed-loop signal, and still not validation)."""
     sources = expand_paths(patterns)
     out_dir.mkdir(parents=True, exist_ok=True)
+    start, fraction = (train_fraction, 1.0 - train_fraction) if train_fraction < 1.0 else (0.0, 1.0)
     results: list[FileResult] = []
     for i, src in enumerate(sources):
-        if sum(len(r.scenario_ids) for r in results) >= count or train_fraction >= 1.0:
+        if sum(len(r.scenario_ids) for r in results) >= count:
             break
-        results.append(extract_file(src, str(out_dir / f"shard-{i:05d}.array_record"), 1.0 - train_fraction,
-                                    max_num_rg_points, on_error, start=train_fraction))
+        results.append(extract_file(src, str(out_dir / f"shard-{i:05d}.array_record"), fraction,
+                                    max_num_rg_points, on_error, start=start))
     ids = [sid for r in results for sid in r.scenario_ids]
     return {"num_files": len(results), "num_scenarios": len(ids), "scenario_ids": ids,
             "num_records_read": sum(r.records for r in results),

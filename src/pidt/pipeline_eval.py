@@ -44,11 +44,12 @@ def policies(params, models: Path):
 
 
 def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, reports_dir: Path,
-                   pols=None) -> dict:
+                   pols=None, source: str | None = None) -> dict:
     """Writes metrics_dir/eval_{idm,playback}.json ({policy: {metric: {"mean", "std"}}} over
     seeds) and reports_dir/{per_scenario.csv, benchmark.md, worst/}; returns the metrics.
     pols: the policies as `policies` lists them (default: every policy of the run, from `models`);
-    the worst scenarios are those of policy "pidt" vs IDM, first seed."""
+    the worst scenarios are those of policy "pidt" vs IDM, first seed; source: where the
+    scenarios came from, for the report (default: data.womd.validation)."""
     from tqdm import tqdm
 
     parsed = list(read_scenario_dir(scenario_dir))
@@ -87,7 +88,8 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
         writer.writeheader()
         writer.writerows(rows)
         (tmp / "per_scenario.csv").write_text(buf.getvalue())
-        note = f"Scenarios from {scenario_dir} (data.womd.validation = {params.data.womd.validation})."
+        note = (f"Scenarios from {source}." if source else
+                f"Scenarios from {scenario_dir} (data.womd.validation = {params.data.womd.validation}).")
         (tmp / "benchmark.md").write_text(report.render(results, labels, params.adapt, len(parsed),
                                                         params.evaluate.seeds, note, sim.rollout_steps))
         if params.evaluate.worst_n and worst_source is not None:
