@@ -15,6 +15,7 @@ stages:
       - stages/synthesize.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
@@ -30,6 +31,7 @@ stages:
       - stages/extract.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
@@ -50,6 +52,7 @@ stages:
       - stages/rollout.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
@@ -77,6 +80,7 @@ stages:
       - stages/train_dt.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
@@ -88,12 +92,24 @@ stages:
       - src/pidt/data
       - src/pidt/models
       - src/pidt/sim
+      - src/pidt/closed_loop.py
+      - src/pidt/evaluate.py
+      - src/pidt/expert.py
+      - src/pidt/monitor.py
+      - src/pidt/obs.py
+      - src/pidt/policy.py
+      - src/pidt/rewards.py
+      - src/pidt/scenario_store.py
+      - src/pidt/womd
       - data/expert
+      # the held-out monitor scenarios (train.monitor_every)
+      - data/scenarios
     params:
       - model
       - train
       - obs
       - sim
+      - reward
       - evaluate.seeds
     outs:
       # Kept between runs so an interrupted stage resumes from its last
@@ -102,8 +118,11 @@ stages:
       - models/stage_one:
           persist: true
     plots:
+      # persist: the curves of an interrupted run go on where its checkpoint
+      # does (pidt.runs.trim_live_history), not from an empty folder.
       - metrics/train_dt:
           cache: false
+          persist: true
 
   adapt:
     cmd: python stages/adapt.py
@@ -111,6 +130,7 @@ stages:
       - stages/adapt.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/adapt.py
@@ -131,6 +151,8 @@ stages:
       - src/pidt/models
       - src/pidt/sim
       - src/pidt/womd
+      - src/pidt/evaluate.py
+      - src/pidt/monitor.py
       - data/scenarios
       - data/expert
       - models/stage_one
@@ -152,6 +174,7 @@ stages:
     plots:
       - metrics/adapt:
           cache: false
+          persist: true
 
   evaluate:
     cmd: python stages/evaluate.py
@@ -159,6 +182,7 @@ stages:
       - stages/evaluate.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/adapt.py
@@ -168,6 +192,7 @@ stages:
       - src/pidt/episodes.py
       - src/pidt/evaluate.py
       - src/pidt/expert.py
+      - src/pidt/extract.py
       - src/pidt/fieldmetrics
       - src/pidt/obs.py
       - src/pidt/obs_types.py
@@ -184,6 +209,7 @@ stages:
       - src/pidt/models
       - src/pidt/sim
       - src/pidt/womd
+      - src/pidt/monitor.py
       - data/scenarios
       - models/stage_one
       - models/stage_two
@@ -204,3 +230,63 @@ stages:
           cache: false
     outs:
       - reports
+
+# Learning visible: closed-loop off-road and failure (% of the held-out
+# monitor scenarios, vs IDM agents; pidt.monitor) against the training step,
+# one chart per stage and metric, one line per training seed. The y lists
+# name evaluate.seeds' runs (tests/test_runs.py checks they match params.yaml).
+plots:
+  - stage_one_dt_offroad:
+      title: Stage one DT, closed-loop off-road % on the monitor scenarios (vs IDM)
+      x: step
+      x_label: training step
+      y_label: off-road %
+      y:
+        metrics/train_dt/dt-seed-0/plots/metrics/monitor/offroad.tsv: offroad
+        metrics/train_dt/dt-seed-1/plots/metrics/monitor/offroad.tsv: offroad
+        metrics/train_dt/dt-seed-2/plots/metrics/monitor/offroad.tsv: offroad
+  - stage_one_dt_failure:
+      title: Stage one DT, closed-loop failure % on the monitor scenarios (vs IDM)
+      x: step
+      x_label: training step
+      y_label: failure %
+      y:
+        metrics/train_dt/dt-seed-0/plots/metrics/monitor/failure.tsv: failure
+        metrics/train_dt/dt-seed-1/plots/metrics/monitor/failure.tsv: failure
+        metrics/train_dt/dt-seed-2/plots/metrics/monitor/failure.tsv: failure
+  - stage_one_bc_offroad:
+      title: Stage one BC, closed-loop off-road % on the monitor scenarios (vs IDM)
+      x: step
+      x_label: training step
+      y_label: off-road %
+      y:
+        metrics/train_dt/bc-seed-0/plots/metrics/monitor/offroad.tsv: offroad
+        metrics/train_dt/bc-seed-1/plots/metrics/monitor/offroad.tsv: offroad
+        metrics/train_dt/bc-seed-2/plots/metrics/monitor/offroad.tsv: offroad
+  - stage_one_bc_failure:
+      title: Stage one BC, closed-loop failure % on the monitor scenarios (vs IDM)
+      x: step
+      x_label: training step
+      y_label: failure %
+      y:
+        metrics/train_dt/bc-seed-0/plots/metrics/monitor/failure.tsv: failure
+        metrics/train_dt/bc-seed-1/plots/metrics/monitor/failure.tsv: failure
+        metrics/train_dt/bc-seed-2/plots/metrics/monitor/failure.tsv: failure
+  - stage_two_pidt_offroad:
+      title: Stage two PiDT, closed-loop off-road % on the monitor scenarios (vs IDM)
+      x: step
+      x_label: training step
+      y_label: off-road %
+      y:
+        metrics/adapt/seed-0/plots/metrics/monitor/offroad.tsv: offroad
+        metrics/adapt/seed-1/plots/metrics/monitor/offroad.tsv: offroad
+        metrics/adapt/seed-2/plots/metrics/monitor/offroad.tsv: offroad
+  - stage_two_pidt_failure:
+      title: Stage two PiDT, closed-loop failure % on the monitor scenarios (vs IDM)
+      x: step
+      x_label: training step
+      y_label: failure %
+      y:
+        metrics/adapt/seed-0/plots/metrics/monitor/failure.tsv: failure
+        metrics/adapt/seed-1/plots/metrics/monitor/failure.tsv: failure
+        metrics/adapt/seed-2/plots/metrics/monitor/failure.tsv: failure

@@ -6,7 +6,7 @@ On --num synthetic validation scenarios (with route paths, as the default
 pipeline's), runs the evaluate stage's unit of work — one policy against IDM
 and against log-playback agents, batches of --batch-size in one jit(vmap)
 call each — with the field metrics (pidt.fieldmetrics, the default) and
-without (`field_metrics=None`: the paper's metrics only).  For each: the first
+without (no `field_fn`: the paper's metrics only).  For each: the first
 pass (compilation included) and the best of --repeats later passes.  The DT
 policy is the default tiny network at its initial weights (the cost of a
 closed-loop step does not depend on the weight values).  Then the evaluate
@@ -36,6 +36,7 @@ def main():
     from pidt import closed_loop
     from pidt import evaluate as E
     from pidt.config import FieldMetrics, Params
+    from pidt.fieldmetrics.evaluation import field_fn
     from pidt.womd import parse_example, synth
 
     parsed = [parse_example(synth.generate(0, synth.VALIDATION_OFFSET + i)) for i in range(args.num)]
@@ -50,9 +51,9 @@ def main():
     out = {"num_scenarios": args.num, "batch_size": args.batch_size, "policy": args.policy,
            "load_start": os.getloadavg()[0]}
     for others in ("idm", "playback"):
-        for name, field in (("without", None), ("with", FieldMetrics())):
+        for name, field in (("without", None), ("with", field_fn(FieldMetrics(), 11))):
             run = lambda: E.evaluate_scenarios(builder, weights, parsed, others=others, batch_size=args.batch_size,
-                                               field_metrics=field)
+                                               field_fn=field)
             t = time.perf_counter()
             run()
             first = time.perf_counter() - t

@@ -37,6 +37,7 @@ def main():
     from pidt import evaluate as E
     from pidt.config import FieldMetrics
     from pidt.fieldmetrics import CLASSES
+    from pidt.fieldmetrics.evaluation import field_fn
     from pidt.womd import read_scenarios
 
     parsed = list(read_scenarios(os.path.join(args.womd, "*.tfrecord"), args.max_rg_points))
@@ -49,7 +50,7 @@ def main():
     for name, builder in (("log_expert", E.log_expert), ("constant_velocity", E.constant_velocity)):
         for others in ("idm", "playback"):
             per = E.evaluate_scenarios(builder, None, parsed, others=others, batch_size=args.batch_size,
-                                       field_metrics=FieldMetrics())
+                                       field_fn=field_fn(FieldMetrics(), 11))
             agg = E.aggregate(per)
             out["results"][f"{name}/{others}"] = {k: round(v, 3) for k, v in agg.items()}
             if per_class is None:

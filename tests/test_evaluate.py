@@ -43,7 +43,7 @@ def _progress_along_log(qx, qy, log_x, log_y):
 @pytest.mark.parametrize("others,key", [("playback", "rollout_expert_sdc_log_others"),
                                         ("idm", "rollout_expert_sdc_idm_others")])
 def test_log_expert_reproduces_reference_rates(real, reference_dir, others, key):
-    per = E.evaluate_scenarios(E.log_expert, None, real, others=others, batch_size=8, field_metrics=None)
+    per = E.evaluate_scenarios(E.log_expert, None, real, others=others, batch_size=8)
     got = E.aggregate(per)
     refs = [json.loads((reference_dir / f"{p.scenario_id}.json").read_text())[key]["summary"] for p in real]
     for ours, theirs in REF_KEYS.items():
@@ -66,6 +66,10 @@ def test_log_expert_reproduces_reference_rates(real, reference_dir, others, key)
         assert per["final_displacement"][i] == pytest.approx(roll["summary"]["log_divergence_final"], abs=0.02), \
             p.scenario_id
         want, length = _progress_along_log(roll["sdc_x"][-1], roll["sdc_y"][-1], sdc["log_x"], sdc["log_y"])
+        after_start = np.hypot(np.diff(sdc["log_x"][10:]), np.diff(sdc["log_y"][10:])).sum()
+        if after_start < E.MIN_ROUTE_M:  # no route: progress undefined (a standing SDC)
+            assert np.isnan(per["route_progress"][i]), p.scenario_id
+            continue
         # Our rollout ends within a few cm of Waymax's (test_expert): compare the
         # arc lengths in metres (a near-stationary log makes the ratio itself noisy).
         assert abs(per["route_progress"][i] - want) * length < 0.05, (p.scenario_id, per["route_progress"][i], want)
@@ -98,7 +102,9 @@ def test_field_aggregates_by_intention_on_hand_made_inputs():
     assert agg["score"] == pytest.approx(43.75) and agg["min_ttc"] == pytest.approx(1.625)  # %, s
     assert agg["sdc_progression"] == pytest.approx(75.0)  # scenarios without route paths left out
     assert "intention" not in agg
-    by = E.aggregate_by_intention(per)
+    from pidt.fieldmetrics.evaluation import aggregate_by_intention
+
+    by = aggregate_by_intention(per)
     assert list(by) == ["stationary", "straight", "left"]  # classes without scenarios left out
     assert by["straight"]["num_scenarios"] == 2 and by["straight"]["score"] == pytest.approx(75.0)
     assert by["left"]["collision"] == 100.0 and np.isnan(by["stationary"]["sdc_progression"])
@@ -241,10 +247,26 @@ def test_packed_precisions_run_closed_loop(real):
     paths = {}
     for precision in ("float32", "bfloat16", "int8"):
         builder, weights = closed_loop.dt_policy(net, p, precision=precision)
-        per = E.evaluate_scenarios(builder, weights, scen, others="playback", batch_size=4, keep_paths=True,
-                                   field_metrics=None)
+        per = E.evaluate_scenarios(builder, weights, scen, others="playback", batch_size=4, keep_paths=True)
         paths[precision] = per["sdc_xy"]
         assert np.isfinite(per["ade"]).all()
     for precision, tol in (("bfloat16", 0.1), ("int8", 0.2)):  # metres over 80 steps
         gap = np.abs(paths[precision] - paths["float32"]).max()
         assert 0 < gap < tol, (precision, gap)
+
+
+def test_route_progress_leaves_out_a_standing_sdc():
+    """A standing SDC has no logged route: its route progress is undefined
+    (NaN, left out of the mean and counted), however far a policy drives;
+    a moving SDC's progress counts."""
+    from pidt.sim.scene import straight_road
+    from pidt.womd import stack_scenarios
+
+    standing = straight_road([(0, 0, 0.0, 4, 2), (30, 3, 5.0, 4, 2)])
+    moving = straight_road([(0, 0, 8.0, 4, 2), (30, 3, 5.0, 4, 2)])
+    res = E.evaluate_batch(E.constant_velocity, None, stack_scenarios([standing, moving]), others="playback")
+    assert np.isnan(res["route_progress"][0])
+    np.testing.assert_allclose(res["route_progress"][1], 1.0, atol=0.02)  # constant velocity = its log here
+    agg = E.aggregate(res)
+    assert agg["route_progress_scenarios"] == 1.0
+    np.testing.assert_allclose(agg["route_progress"], 100.0 * res["route_progress"][1], rtol=1e-6)

@@ -290,6 +290,13 @@ def test_driving_direction_compliance():
 # Arrival rates and the aggregate score
 
 
+def test_units_the_evaluation_averages_in():
+    from pidt import evaluate as E
+    from pidt.fieldmetrics import NOT_PERCENT
+
+    assert set(NOT_PERCENT) <= set(E._NOT_PERCENT)  # aggregate keeps seconds and metres, not %
+
+
 def test_arrival_rates():
     progress = jnp.array([np.linspace(0, 0.9, 80), np.linspace(0, 1.2, 80), np.linspace(0, 0.9, 80)])
     valid = jnp.ones_like(progress, bool)
@@ -344,8 +351,12 @@ def _summarize(state):
     from pidt.fieldmetrics import field_summary
     from pidt.sim.rollout import object_metrics_over_time
 
+    from pidt.evaluate import MIN_ROUTE_M, logged_path_length
+
     m = object_metrics_over_time(state, 0, STEPS, ("sdc_progress",), 11)
-    return field_summary(state, 0, STEPS, m, {"offroad": jnp.float32(0), "collision": jnp.float32(0)}, CFG, 11)
+    route_ok = logged_path_length(state.log_trajectory, 0, 10) >= MIN_ROUTE_M  # as the evaluation does
+    return field_summary(state, 0, STEPS, m, {"offroad": jnp.float32(0), "collision": jnp.float32(0)}, CFG, 11,
+                         log_route_ok=route_ok)
 
 
 _summary_fn = jax.jit(_summarize)
@@ -378,19 +389,29 @@ ROUTE = line(-60.0, 120.0, 0.0)  # the SDC's route: straight on along lane 1
 
 def test_field_summary_of_a_standing_sdc():
     """A standing logged SDC driven as logged: every field metric clean, route
-    progress full (Waymax: end == start counts as 1), so it arrives."""
+    progress full (Waymax: end == start counts as 1), so it arrives.  Without
+    route paths there is no route to measure progress along (the logged path
+    is shorter than MIN_ROUTE_M): progress, arrival, making progress and the
+    score are undefined (NaN), the rules still hold."""
     standing = track(np.full(T, 5.0))
     red = [(1, (20.0, 0.0), RED)]  # a red light 15 m ahead it never reaches
     ahead = track(np.full(T, 30.0))  # a parked car ahead: no TTC for a standing SDC
     s = _episode([standing, ahead], paths=_paths([ROUTE], [True]), lanes=ROAD, lights=red)
     assert s["intention"] == intention.STATIONARY
-    assert (s["route_paths"], s["sdc_progression"], s["route_progress"], s["route_progress_log"]) == (1, 1, 1, 1)
+    assert (s["route_paths"], s["sdc_progression"], s["route_progress"]) == (1, 1, 1)
+    assert math.isnan(s["route_progress_log"])
     assert s["off_route"] == s["wrong_way"] == s["off_route_step_rate"] == s["wrong_way_step_rate"] == 0
     assert s["arrival_75"] == s["arrival_95"] == s["arrival_mean"] == 1
     assert s["red_light"] == s["at_fault_collision"] == s["ttc_violation"] == s["comfort_violation"] == 0
     assert s["min_ttc"] == pytest.approx(CFG.ttc_horizon_s)  # none: capped at the horizon
     assert (s["direction_compliance"], s["against_direction_m"]) == (1, 0)
     assert s["making_progress"] == s["score"] == 1
+    s = _episode([standing, ahead], lanes=ROAD, lights=red)
+    assert s["route_paths"] == 0
+    for k in ("route_progress", "route_progress_log", "sdc_progression", "off_route", "wrong_way", "arrival_75",
+              "arrival_mean", "making_progress", "score"):
+        assert math.isnan(s[k]), k
+    assert s["red_light"] == s["at_fault_collision"] == s["comfort_violation"] == 0 and s["direction_compliance"] == 1
 
 
 def test_field_summary_of_an_sdc_that_stands_while_its_log_drives():

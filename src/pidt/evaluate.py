@@ -9,16 +9,21 @@ Per scenario (SDC only, steps t0+1 .. t0+80, i.e. the simulated states):
   ade            mean distance to its logged position over steps where both are valid
   route_progress SDC route progress at the last step: Waymax's sdc_progression
                  where the scenario has route paths, else along its logged path
-                 (docs/sim.md); route_paths says which (1 = paths)
+                 (docs/sim.md); route_paths says which (1 = paths).  Without
+                 paths it is undefined (NaN, left out of the mean and counted)
+                 where the logged path after the start is shorter than
+                 MIN_ROUTE_M: a ratio over a standing SDC's centimetres of
+                 jitter means nothing
 plus the matching step rates.  Rates in the reports are the share of
 scenarios (in %), as Waymax's benchmark reports episodes with an event.
 
-With `field_metrics` (a pidt.config.FieldMetrics, the default) the metrics
-other benchmarks report are added per scenario (pidt.fieldmetrics,
-docs/metrics.md): route (sdc_progression, off_route, wrong_way), arrival
-rates, red-light running, at-fault collision, time to collision, comfort,
-driving-direction compliance, the aggregate score, and the SDC's intention
-class (`aggregate_by_intention`).
+With `field_fn` (pidt.fieldmetrics.evaluation.field_fn(cfg, init_steps), what
+the evaluate stage passes) the metrics other benchmarks report are added per
+scenario (docs/metrics.md): route (sdc_progression, off_route, wrong_way),
+arrival rates, red-light running, at-fault collision, time to collision,
+comfort, driving-direction compliance, the aggregate score, and the SDC's
+intention class.  This module does not import them, so the training stages'
+closed-loop monitor (paper metrics only) does not depend on their code.
 """
 
 from __future__ import annotations
@@ -30,9 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pidt.config import FieldMetrics
 from pidt.expert import edge_table_size, others_actor
-from pidt.fieldmetrics import CLASSES, NOT_PERCENT, field_summary
 from pidt.sim import agents
 from pidt.sim.rollout import object_metrics_over_time, rollout
 from pidt.sim.state import reset
@@ -40,14 +43,31 @@ from pidt.sim.state import reset
 EVAL_METRICS = ("overlap", "offroad", "log_divergence", "kinematic_infeasibility", "sdc_progress")
 SCENARIO_KEYS = ("offroad", "collision", "kinematic_infeasibility", "failure", "ade", "route_progress",
                  "offroad_step_rate", "collision_step_rate", "final_displacement")
+# Route progress needs a route: the logged SDC path from the start of the
+# simulated segment on must be at least a car length (it averages 0.6 m/s
+# over the 8 s); shorter ones (a standing SDC) are excluded and counted.
+MIN_ROUTE_M = 5.0
 
 # actor_builder(policy_params) -> Actor controlling the SDC; built inside jit
 # so that learned weights are arguments, not constants.
 ActorBuilder = Callable[[Any], agents.Actor]
+# field_fn(final, paper) -> {metric: [B]}: extra per-scenario metrics of a
+# batch of finished rollouts (final: {"state", "timesteps", "metrics",
+# "log_route_ok"}, batched; paper: {"offroad", "collision"} [B]).
+FieldFn = Callable[[dict, dict], dict]
 
 
-def scenario_summary(m: dict, sdc_valid) -> dict:
-    """Per-scenario numbers from SDC metrics [S+1] (index 0 = the start state)."""
+def logged_path_length(log, sdc, t0):
+    """Arc length (m) of the SDC's valid logged positions from step t0 on."""
+    x, y, v = log.x[sdc], log.y[sdc], log.valid[sdc]
+    keep = v & (jnp.arange(x.shape[-1]) >= t0)
+    seg = jnp.sqrt(jnp.diff(x) ** 2 + jnp.diff(y) ** 2)
+    return jnp.sum(jnp.where(keep[1:] & keep[:-1], seg, 0.0))
+
+
+def scenario_summary(m: dict, sdc_valid, route_length=jnp.inf) -> dict:
+    """Per-scenario numbers from SDC metrics [S+1] (index 0 = the start state);
+    route_length: the logged path length after the start (logged_path_length)."""
     sim = lambda name: (m[name].value[1:], m[name].valid[1:])
     ov, ov_ok = sim("overlap")
     off, _ = sim("offroad")
@@ -65,7 +85,7 @@ def scenario_summary(m: dict, sdc_valid) -> dict:
         "kinematic_infeasibility": anyv(kim, kim_ok),
         "failure": jnp.maximum(offroad, collision),
         "ade": jnp.sum(jnp.where(div_ok, div, 0.0)) / jnp.maximum(jnp.sum(div_ok), 1),
-        "route_progress": jnp.where(prog_ok, prog, jnp.nan),
+        "route_progress": jnp.where(prog_ok & (route_length >= MIN_ROUTE_M), prog, jnp.nan),
         "offroad_step_rate": rate(off, off_ok),
         "collision_step_rate": rate(ov, ov_ok),
         "final_displacement": jnp.where(last_ok >= 0, div[jnp.maximum(last_ok, 0)], jnp.nan),
@@ -84,47 +104,36 @@ def _compiled(actor_builder: ActorBuilder, others: str, init_steps: int, num_ste
         sdc = state.sdc_index
         m = object_metrics_over_time(out.final_state, sdc, out.timesteps, EVAL_METRICS, init_steps)
         traj = out.final_state.sim_trajectory
-        res = scenario_summary(m, traj.valid[sdc, out.timesteps])
+        res = scenario_summary(m, traj.valid[sdc, out.timesteps],
+                               logged_path_length(state.log_trajectory, sdc, init_steps - 1))
         if keep_paths:
             res["sdc_xy"] = jnp.stack([traj.x[sdc, out.timesteps], traj.y[sdc, out.timesteps]], -1)
             res["overlap_steps"] = m["overlap"].value
             res["offroad_steps"] = m["offroad"].value
-        final = {"state": out.final_state, "timesteps": out.timesteps, "metrics": m} if keep_final else None
+        final = {"state": out.final_state, "timesteps": out.timesteps, "metrics": m,
+                 "log_route_ok": logged_path_length(state.log_trajectory, sdc, init_steps - 1) >= MIN_ROUTE_M
+                 } if keep_final else None
         return res, final
 
     return jax.jit(jax.vmap(run, in_axes=(0, None)))
 
 
-@functools.lru_cache(maxsize=8)
-def _field_compiled(field_metrics: FieldMetrics, init_steps: int):
-    """jit(vmap) of the field metrics of finished rollouts.  Separate from the
-    rollout's jit, so it compiles once for every policy and agent kind (it
-    depends only on the rollout's output, not on who drove)."""
-    def run(final, paper):
-        state = final["state"]
-        return field_summary(state, state.sdc_index, final["timesteps"], final["metrics"], paper, field_metrics,
-                             init_steps)
-
-    return jax.jit(jax.vmap(run))
-
-
 def evaluate_batch(actor_builder: ActorBuilder, policy_params, batch_scenario, *, others: str,
                    init_steps: int = 11, num_steps: int = 80, keep_paths: bool = False,
-                   field_metrics: FieldMetrics | None = FieldMetrics()) -> dict:
-    """Per-scenario results (numpy [B]) for one batched Scenario; field_metrics=None
-    leaves out the field metrics (the paper's metrics only)."""
+                   field_fn: FieldFn | None = None) -> dict:
+    """Per-scenario results (numpy [B]) for one batched Scenario: the paper's
+    metrics, and field_fn's where given (see FieldFn)."""
     fn = _compiled(actor_builder, others, init_steps, num_steps,
-                   edge_table_size(batch_scenario.roadgraph_points), keep_paths, field_metrics is not None)
+                   edge_table_size(batch_scenario.roadgraph_points), keep_paths, field_fn is not None)
     res, final = fn(batch_scenario, policy_params)
-    if field_metrics is not None:
-        paper = {k: res[k] for k in ("offroad", "collision")}
-        res = {**res, **_field_compiled(field_metrics, init_steps)(final, paper)}
+    if field_fn is not None:
+        res = {**res, **field_fn(final, {k: res[k] for k in ("offroad", "collision")})}
     return jax.tree_util.tree_map(np.asarray, res)
 
 
 def evaluate_scenarios(actor_builder: ActorBuilder, policy_params, parsed: list, *, others: str,
                        batch_size: int = 8, init_steps: int = 11, num_steps: int = 80,
-                       keep_paths: bool = False, field_metrics: FieldMetrics | None = FieldMetrics()) -> dict:
+                       keep_paths: bool = False, field_fn: FieldFn | None = None) -> dict:
     """Runs every scenario (list of ParsedScenario); returns arrays [num_scenarios]."""
     from pidt.womd.reader import stack_scenarios
 
@@ -134,14 +143,16 @@ def evaluate_scenarios(actor_builder: ActorBuilder, policy_params, parsed: list,
         padded = chunk + [chunk[-1]] * (batch_size - len(chunk))
         res = evaluate_batch(actor_builder, policy_params, stack_scenarios([p.scenario for p in padded]),
                              others=others, init_steps=init_steps, num_steps=num_steps, keep_paths=keep_paths,
-                             field_metrics=field_metrics)
+                             field_fn=field_fn)
         parts.append({k: v[:len(chunk)] for k, v in res.items()})
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
 # Per-scenario arrays that are not metrics to average.
 _NOT_METRICS = ("intention", "sdc_xy", "overlap_steps", "offroad_steps")
-_NOT_PERCENT = ("ade", "final_displacement") + NOT_PERCENT
+# Averaged in their unit, not as a share in %: metres, and the field metrics'
+# seconds and metres (pidt.fieldmetrics.NOT_PERCENT; a test keeps them equal).
+_NOT_PERCENT = ("ade", "final_displacement", "min_ttc", "against_direction_m")
 
 
 def metric_keys(per_scenario: dict) -> list:
@@ -161,15 +172,10 @@ def aggregate(per_scenario: dict, mask=None) -> dict:
             v = v[np.asarray(mask, bool)]
         mean = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
         out[k] = mean if k in _NOT_PERCENT else 100.0 * mean
+    # How many scenarios the route-progress mean is over (the others have no route).
+    prog = np.asarray(per_scenario["route_progress"], np.float64)
+    out["route_progress_scenarios"] = float(np.isfinite(prog if mask is None else prog[np.asarray(mask, bool)]).sum())
     return out
-
-
-def aggregate_by_intention(per_scenario: dict) -> dict:
-    """{class: {"num_scenarios": n, metric: mean}} for every intention class
-    (pidt.fieldmetrics.CLASSES) with at least one scenario."""
-    cls = np.asarray(per_scenario["intention"])
-    return {name: {"num_scenarios": int((cls == c).sum()), **aggregate(per_scenario, cls == c)}
-            for c, name in enumerate(CLASSES) if (cls == c).any()}
 
 
 def mean_std(runs: list[dict]) -> dict:

@@ -4,15 +4,17 @@ controlled steps), aggregate over seeds, write metrics and reports."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
+import json
 from pathlib import Path
 
 import numpy as np
 
 from pidt import evaluate as E
 from pidt import report, runs
-from pidt.io import atomic_dir, write_json
+from pidt.io import atomic_dir, atomic_write
 from pidt.scenario_store import read_scenario_dir
 
 OTHERS = ("idm", "playback")
@@ -42,19 +44,23 @@ def policies(params, models: Path):
 
 
 def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, reports_dir: Path,
-                   pols=None) -> dict:
+                   pols=None, source: str | None = None) -> dict:
     """Writes metrics_dir/eval_{idm,playback}.json ({policy: {metric: {"mean", "std"}}} over
     seeds, the paper's metrics and the field metrics, plus {policy: {"by_intention": {class:
     {"num_scenarios": n, metric: {"mean", "std"}}}}}) and reports_dir/{per_scenario.csv,
     benchmark.md, worst/}; returns the metrics.
     pols: the policies as `policies` lists them (default: every policy of the run, from `models`);
-    the worst scenarios are those of policy "pidt" vs IDM, first seed."""
+    the worst scenarios are those of policy "pidt" vs IDM, first seed; source: where the
+    scenarios came from, for the report (default: data.womd.validation)."""
     from tqdm import tqdm
+
+    from pidt.fieldmetrics.evaluation import aggregate_by_intention, field_fn as make_field_fn
 
     parsed = list(read_scenario_dir(scenario_dir))
     ids = [p.scenario_id for p in parsed]
     pols = policies(params, models) if pols is None else pols
     sim = params.sim
+    field_fn = make_field_fn(params.evaluate.field_metrics, sim.init_steps)
     results = {o: {} for o in OTHERS}
     rows, labels, worst_source, scenario_info = [], {}, None, None
     bar = tqdm(total=sum(len(s) for _, _, s in pols) * len(OTHERS), desc="evaluate", unit="run", disable=None)
@@ -67,11 +73,11 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
                 res = E.evaluate_scenarios(builder, weights, parsed, others=others,
                                            batch_size=params.evaluate.batch_size, init_steps=sim.init_steps,
                                            num_steps=sim.rollout_steps, keep_paths=keep,
-                                           field_metrics=params.evaluate.field_metrics)
+                                           field_fn=field_fn)
                 if keep:
                     worst_source = res
                 per_seed.append(E.aggregate(res))
-                per_seed_class.append(E.aggregate_by_intention(res))
+                per_seed_class.append(aggregate_by_intention(res))
                 scenario_info = scenario_info or _scenario_info(res)
                 keys = E.metric_keys(res)
                 for i, sid in enumerate(ids):
@@ -83,16 +89,18 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
             results[others][name]["by_intention"] = by_intention(per_seed_class)
     bar.close()
 
+    # Everything is written before anything is replaced: the metrics go last,
+    # inside the reports' atomic block, so a failed write (disk full) leaves
+    # the previous metrics and reports as they were, not a mix.
     metrics_dir.mkdir(parents=True, exist_ok=True)
-    for others in OTHERS:
-        write_json(metrics_dir / f"eval_{others}.json", results[others])
     with atomic_dir(reports_dir) as tmp:
         buf = io.StringIO()
         writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
         (tmp / "per_scenario.csv").write_text(buf.getvalue())
-        note = f"Scenarios from {scenario_dir} (data.womd.validation = {params.data.womd.validation})."
+        note = (f"Scenarios from {source}." if source else
+                f"Scenarios from {scenario_dir} (data.womd.validation = {params.data.womd.validation}).")
         text = report.render(results, labels, params.adapt, len(parsed), params.evaluate.seeds, note,
                              sim.rollout_steps)
         text += report.render_field_metrics(results, labels, scenario_info["route_paths"], len(parsed))
@@ -100,6 +108,11 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
         (tmp / "benchmark.md").write_text(text)
         if params.evaluate.worst_n and worst_source is not None:
             save_worst_scenarios(tmp / "worst", parsed, worst_source, params.evaluate.worst_n, sim.init_steps)
+        with contextlib.ExitStack() as files:  # both written before either is renamed
+            for others in OTHERS:
+                f = files.enter_context(atomic_write(metrics_dir / f"eval_{others}.json"))
+                json.dump(results[others], f, indent=2, sort_keys=True)
+                f.write("\n")
     return results
 
 
@@ -116,7 +129,7 @@ def _scenario_info(res: dict) -> dict:
 
 def by_intention(per_seed_class: list) -> dict:
     """{class: {"num_scenarios": n, metric: {"mean", "std"}}} over seeds, from
-    each seed's E.aggregate_by_intention (the classes come from the log, so
+    each seed's aggregate_by_intention (the classes come from the log, so
     every seed has the same ones)."""
     out = {}
     for cls in per_seed_class[0]:

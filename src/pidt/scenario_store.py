@@ -16,8 +16,6 @@ import hashlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from array_record.python.array_record_module import ArrayRecordWriter
-
 from pidt import datatypes as dt
 from pidt import records
 from pidt.womd.reader import ParsedScenario
@@ -26,13 +24,16 @@ SCENARIO_KIND = "scenario"
 SCENARIO_VERSION = 2
 
 
-def in_subset(scenario_id: str, fraction: float) -> bool:
+def in_subset(scenario_id: str, fraction: float, start: float = 0.0) -> bool:
     """Deterministic subset membership by a hash of the id alone, so the subset
-    does not depend on file order, sharding or which machine runs it."""
-    if fraction >= 1.0:
+    does not depend on file order, sharding or which machine runs it: the
+    ids whose hash, as a share of 2^64, lies in [start, start + fraction).
+    Disjoint ranges give disjoint subsets (the monitor split is the range
+    after the training subset's)."""
+    if start <= 0.0 and fraction >= 1.0:
         return True
     h = int.from_bytes(hashlib.sha256(scenario_id.encode("utf-8")).digest()[:8], "little")
-    return h < fraction * 2.0**64
+    return start * 2.0**64 <= h < (start + fraction) * 2.0**64
 
 
 def encode_scenario(parsed: ParsedScenario) -> bytes:
@@ -47,7 +48,7 @@ def decode_scenario(data: bytes, where: str = "record") -> ParsedScenario:
 
 
 def write_shard(path: str | Path, payloads: Sequence[bytes]) -> None:
-    writer = ArrayRecordWriter(str(path), records.ARRAY_RECORD_OPTIONS)
+    writer = records.ShardFile(path)
     for p in payloads:
         writer.write(p)
     writer.close()

@@ -31,8 +31,10 @@ ends bit-identical to an uninterrupted one.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -44,35 +46,68 @@ import orbax.checkpoint as ocp
 from flax import nnx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from pidt.errors import PidtError
 from pidt.models.build import PolicyNet, build_model
 from pidt.models.phnn import phnn_loss
 from pidt.obs_types import ObsConfig, Window
 
 
-class NonFiniteLossError(FloatingPointError):
+class NonFiniteLossError(PidtError, FloatingPointError):
     """The loss became NaN or inf; the message names the step and the last good checkpoint."""
+
+
+class CheckpointError(PidtError):
+    """A checkpoint cannot be restored (damaged) or saved (failed write); names its folder."""
 
 
 # ---------------------------------------------------------------------------
 # Losses
 
 
-def action_loss(pred, target, mask, bounds):
-    """Bound-scaled masked MSE: pred, target [B, C, 2], mask [B, C]."""
-    err = ((pred - jnp.clip(target, -bounds, bounds)) / bounds) ** 2
+YAW_RATE_SPEED = 10.0  # m/s: yaw rate v * kappa is compared in units of action_scale[1] * this
+
+
+def step_action_loss(pred, target, cfg, speed=None, kind: str = "asinh"):
+    """Per-step action loss [...]: mean over (accel, curvature) of a squared error.
+
+    kind "bounds": ((pred - clip(target)) / bounds)^2, the earlier loss;
+    "asinh": in the model's action units (DTConfig.normalize_action: the
+      target clipped to the bounds, then asinh(a / action_scale));
+    "yaw_rate": as "asinh", but curvature enters as the yaw rate v * kappa
+      it produces at the current speed `speed` [...] (scale action_scale[1] *
+      10 m/s): a curvature error at walking pace turns the car little, so it
+      should cost little (at low speed the tracking expert's curvature labels
+      are large and meaningless)."""
+    bounds = cfg.action_bounds
+    if kind == "bounds":
+        return (((pred - jnp.clip(target, -bounds, bounds)) / bounds) ** 2).mean(-1)
+    if kind == "asinh":
+        return ((cfg.normalize_action(pred) - cfg.normalize_action(target)) ** 2).mean(-1)
+    if kind != "yaw_rate":
+        raise ValueError(f"train.action_loss: unknown {kind!r}; allowed: bounds, asinh, yaw_rate")
+    scale = jnp.asarray(cfg.action_scale, jnp.float32)
+    clip = lambda a: jnp.clip(a, -bounds, bounds)  # noqa: E731
+    accel = lambda a: jnp.arcsinh(clip(a)[..., 0] / scale[0])  # noqa: E731
+    yaw = lambda a: jnp.arcsinh(speed * clip(a)[..., 1] / (scale[1] * YAW_RATE_SPEED))  # noqa: E731
+    return 0.5 * ((accel(pred) - accel(target)) ** 2 + (yaw(pred) - yaw(target)) ** 2)
+
+
+def action_loss(pred, target, mask, cfg, speed=None, kind: str = "asinh"):
+    """Masked mean of step_action_loss: pred, target [B, C, 2], mask [B, C], speed [B, C]."""
+    err = step_action_loss(pred, target, cfg, speed, kind)
     w = mask.astype(err.dtype)
-    return jnp.sum(err.mean(-1) * w) / jnp.maximum(jnp.sum(w), 1.0)
+    return jnp.sum(err * w) / jnp.maximum(jnp.sum(w), 1.0)
 
 
-def losses(net: PolicyNet, batch: Window, key, phnn_weight: float):
+def losses(net: PolicyNet, batch: Window, key, phnn_weight: float, loss_kind: str = "asinh"):
     """(total loss, metrics) of one batch; `key` None = no dropout."""
     dt = net.dt
     pred = dt(batch.obs, batch.rtg, batch.action, batch.timestep, batch.mask, key=key)
-    act = action_loss(pred, batch.action, batch.mask, dt.cfg.action_bounds)
+    speed = batch.obs.sdc[..., -1, 3]  # current SDC speed (the last history step)
+    act = action_loss(pred, batch.target, batch.mask, dt.cfg, speed, loss_kind)
     metrics = {"action_loss": act}
     total = act
     if net.phnn is not None and phnn_weight > 0:
-        speed = batch.obs.sdc[..., -1, 3]  # current SDC speed (the last history step)
         ph = phnn_loss(net.phnn, speed, pred, batch.future_xy, batch.future_mask, batch.mask)
         metrics["phnn_loss"] = ph
         total = total + phnn_weight * ph
@@ -107,7 +142,7 @@ def init_state(net: PolicyNet, tx: optax.GradientTransformation):
                       "step": jnp.zeros((), jnp.int32)}
 
 
-def make_train_step(graphdef, tx, phnn_weight: float, seed: int) -> Callable:
+def make_train_step(graphdef, tx, phnn_weight: float, seed: int, loss_kind: str = "asinh") -> Callable:
     """Pure step(state, batch) -> (state, metrics); jit it (see `jit_train_step`)."""
     base_key = jax.random.key(seed)
 
@@ -115,7 +150,7 @@ def make_train_step(graphdef, tx, phnn_weight: float, seed: int) -> Callable:
         key = jax.random.fold_in(base_key, state["step"])
 
         def loss_of(params):
-            return losses(nnx.merge(graphdef, params), batch, key, phnn_weight)
+            return losses(nnx.merge(graphdef, params), batch, key, phnn_weight, loss_kind)
 
         (_, metrics), grads = jax.value_and_grad(loss_of, has_aux=True)(state["params"])
         updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
@@ -171,15 +206,34 @@ def _abstract(tree, sharding):
 
 
 def _restore(mngr: ocp.CheckpointManager, step: int, like_state, sharding):
-    out = mngr.restore(step, args=ocp.args.Composite(
-        state=ocp.args.StandardRestore(_abstract(like_state, sharding)),
-        meta=ocp.args.JsonRestore()))
+    try:
+        out = mngr.restore(step, args=ocp.args.Composite(
+            state=ocp.args.StandardRestore(_abstract(like_state, sharding)),
+            meta=ocp.args.JsonRestore()))
+    except Exception as exc:  # orbax/tensorstore raise ValueError, JSONDecodeError, plain Exception...
+        raise CheckpointError(
+            f"{mngr.directory / str(step)}: cannot restore the checkpoint ({type(exc).__name__}: "
+            f"{_first_line(exc)}); delete that folder to resume from an earlier checkpoint, or the run "
+            "folder to start over") from exc
     return out["state"], out["meta"]
+
+
+def _first_line(exc: BaseException, limit: int = 300) -> str:
+    """What failed, short: tensorstore appends a multi-kB spec to its messages,
+    and a failed write ends in "... File too large [os_error_code='27']"."""
+    text = (str(exc).strip().splitlines() or [""])[0]
+    code = re.search(r"os_error_code='(\d+)'", text)
+    if code:
+        files = re.findall(r'"([^"]+)"', text)
+        return os.strerror(int(code[1])) + (f" (writing {files[-1]})" if files else "")
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def restore_model(checkpoint_dir, params, step: int | None = None,
                   obs_cfg: ObsConfig | None = None) -> PolicyNet:
     """The PolicyNet saved in `checkpoint_dir` (latest step by default)."""
+    if not Path(checkpoint_dir).is_dir():  # the manager would create it, empty
+        raise FileNotFoundError(f"{checkpoint_dir}: no such checkpoint folder (run the stage that trains it)")
     net = build_model(params, obs_cfg=obs_cfg)
     graphdef, like = init_state(net, make_optimizer(params.train))
     mngr = checkpoint_manager(checkpoint_dir, params.train.keep_checkpoints)
@@ -204,7 +258,7 @@ def _cached_step(graphdef, tx, params, obs_cfg, mesh):
     key = (params.model, params.sim.dynamics, params.train, params.seed, params.obs, obs_cfg, mesh)
     if key not in _STEP_CACHE:
         _STEP_CACHE[key] = jit_train_step(
-            make_train_step(graphdef, tx, params.train.phnn_weight, params.seed), mesh)
+            make_train_step(graphdef, tx, params.train.phnn_weight, params.seed, params.train.action_loss), mesh)
     return _STEP_CACHE[key]
 
 
@@ -219,7 +273,8 @@ class FitResult:
 def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
         until_step: int | None = None, obs_cfg: ObsConfig | None = None,
         init_from=None, live=None, progress: bool = False,
-        on_metrics: Callable[[int, dict[str, float]], None] | None = None) -> FitResult:
+        on_metrics: Callable[[int, dict[str, float]], None] | None = None,
+        monitor: Callable[[PolicyNet], dict[str, float]] | None = None) -> FitResult:
     """Trains `build_model(params)` on get_batch(0 .. until_step-1).
 
     params: pidt.config.Params (model, train, sim.dynamics, obs, seed).
@@ -231,6 +286,9 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
       when checkpoint_dir has a checkpoint.
     live: a dvclive.Live (metrics logged as train/<name> every log_every).
     on_metrics(step, metrics): called every log_every steps with floats.
+    monitor(net) -> metrics: closed-loop check of the current network
+      (pidt.monitor), run every train.monitor_every steps and at the end;
+      logged to `live` as monitor/<name> at the training step.
     Raises NonFiniteLossError on a NaN/inf loss; the step's state is not saved.
     """
     init_distributed()
@@ -244,7 +302,8 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
     tx = make_optimizer(tcfg)
     net = build_model(params, obs_cfg=obs_cfg)
     graphdef, state = init_state(net, tx)
-    meta = {"model": params.model.as_dict()}
+    # As JSON stores it (tuples become lists), so a restored meta compares equal.
+    meta = {"model": json.loads(json.dumps(params.model.as_dict()))}
 
     mngr = checkpoint_manager(checkpoint_dir, tcfg.keep_checkpoints)
     resumed_from = mngr.latest_step()
@@ -277,8 +336,17 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
     last: dict[str, float] = {}
 
     def save(step):
-        mngr.save(step, args=ocp.args.Composite(
-            state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave({**meta, "step": step})))
+        try:
+            mngr.save(step, args=ocp.args.Composite(
+                state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave({**meta, "step": step})))
+        except Exception as exc:  # a failed write (disk full, ulimit -f) while saving
+            raise CheckpointError(f"{checkpoint_dir}: saving step {step} failed: {_first_line(exc)}") from exc
+
+    def wait_for_saves():
+        try:
+            mngr.wait_until_finished()
+        except Exception as exc:  # the asynchronous part of a save failed
+            raise CheckpointError(f"{checkpoint_dir}: saving a checkpoint failed: {_first_line(exc)}") from exc
 
     try:
         for k in range(start, until):
@@ -290,11 +358,12 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
             new_state, metrics = step_fn(state, shard_batch(batch, mesh))
             last = {name: float(v) for name, v in jax.device_get(metrics).items()}
             if not math.isfinite(last["loss"]):
-                mngr.wait_until_finished()
+                wait_for_saves()
+                good = mngr.latest_step()
                 raise NonFiniteLossError(
                     f"non-finite loss {last['loss']} at step {k} (batch get_batch({k})); "
-                    f"training stopped, the last good checkpoint is step "
-                    f"{mngr.latest_step()} in {checkpoint_dir}")
+                    f"training stopped, " + (f"the last good checkpoint is step {good} in {checkpoint_dir}"
+                                             if good is not None else f"no checkpoint yet in {checkpoint_dir}"))
             state = new_state
             done = k + 1
             if done % tcfg.log_every == 0 or done == until:
@@ -306,12 +375,18 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
                     for name, v in last.items():
                         live.log_metric(f"train/{name}", v)
                     live.next_step()
+            if monitor is not None and live is not None and tcfg.monitor_every and (
+                    done % tcfg.monitor_every == 0 or done == until):
+                live.step = done
+                for name, v in monitor(nnx.merge(graphdef, state["params"])).items():
+                    live.log_metric(f"monitor/{name}", v)
+                live.next_step()
             if done % tcfg.checkpoint_every == 0 or done == until:
                 save(done)
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(loss=f"{last['loss']:.4f}")
-        mngr.wait_until_finished()
+        wait_for_saves()
     finally:
         if bar is not None:
             bar.close()

@@ -33,12 +33,17 @@ def _rate(v, ok):
     return jnp.sum(v & ok) / jnp.maximum(jnp.sum(ok), 1)
 
 
-def field_summary(final, i, timesteps, m: dict, paper: dict, cfg, init_steps: int, dt: float = 0.1) -> dict:
+def field_summary(final, i, timesteps, m: dict, paper: dict, cfg, init_steps: int, dt: float = 0.1,
+                  log_route_ok=True) -> dict:
     """Field metrics of row i (the SDC) over `timesteps` [S+1] (the reset state,
     then each simulated step) of a finished rollout.
 
     m: the SDC's per-step metrics over `timesteps` (needs "sdc_progress");
-    paper: its paper-metric summary (offroad, collision 0/1).
+    paper: its paper-metric summary (offroad, collision 0/1);
+    log_route_ok: the logged path is long enough to measure progress along
+    (pidt.evaluate.MIN_ROUTE_M).  Without route paths and without that, route
+    progress, the arrival rates, making progress and the score are undefined
+    (NaN: left out of the means, which count the scenarios they are over).
     Returns per-scenario scalars (field_keys(cfg), "intention", and the
     route progress the reports use: "route_progress")."""
     traj, log = final.sim_trajectory, final.log_trajectory
@@ -48,7 +53,7 @@ def field_summary(final, i, timesteps, m: dict, paper: dict, cfg, init_steps: in
 
     # Route progress: Waymax's progression where the scenario has route paths,
     # else along the logged SDC path (pidt.sim.metrics.sdc_progress).
-    log_prog, log_ok = m["sdc_progress"].value, m["sdc_progress"].valid
+    log_prog, log_ok = m["sdc_progress"].value, m["sdc_progress"].valid & log_route_ok
     if final.sdc_paths is not None:
         r = route.route_over_time(final, i, timesteps)
         paths = final.sdc_paths
@@ -66,14 +71,17 @@ def field_summary(final, i, timesteps, m: dict, paper: dict, cfg, init_steps: in
         })
         progress = jnp.where(has, prog, log_prog)
         progress_ok = jnp.where(has, prog_ok, log_ok)
+        defined = has | log_route_ok
     else:
         out.update({"route_paths": jnp.float32(0.0), **{k: nan for k in ROUTE_KEYS[2:]}})
         progress, progress_ok = log_prog, log_ok
+        defined = jnp.asarray(log_route_ok)
     out["route_progress_log"] = jnp.where(log_ok[-1], log_prog[-1], nan)
     final_progress = jnp.where(progress_ok[-1], progress[-1], nan)
     out["route_progress"] = final_progress
-    out.update(score.arrivals(progress[1:], progress_ok[1:], paper["offroad"], paper["collision"],
-                              cfg.arrival_thresholds))
+    arrivals = score.arrivals(progress[1:], progress_ok[1:], paper["offroad"], paper["collision"],
+                              cfg.arrival_thresholds)
+    out.update({k: jnp.where(defined, v, nan) for k, v in arrivals.items()})
 
     sim_steps = timesteps[1:]
     sdc_ok = traj.valid[i, sim_steps]
@@ -87,10 +95,10 @@ def field_summary(final, i, timesteps, m: dict, paper: dict, cfg, init_steps: in
     bad, scored = comfort.comfort_violations(traj, i, sim_steps, cfg.comfort, dt)
     out["comfort_violation"], out["comfort_step_rate"] = _any(bad, scored), _rate(bad, scored)
     out["direction_compliance"], out["against_direction_m"] = rules.direction_compliance(final, i, timesteps, cfg)
-    out["making_progress"] = score.making_progress(final_progress, cfg.min_progress)
-    out["score"] = score.aggregate_score(
+    out["making_progress"] = jnp.where(defined, score.making_progress(final_progress, cfg.min_progress), nan)
+    out["score"] = jnp.where(defined, score.aggregate_score(
         at_fault_collision=out["at_fault_collision"], offroad=paper["offroad"], red_light=out["red_light"],
         direction_compliance=out["direction_compliance"], progress=final_progress,
         ttc_violation=out["ttc_violation"], comfort_violation=out["comfort_violation"],
-        min_progress=cfg.min_progress, weights=cfg.score)
+        min_progress=cfg.min_progress, weights=cfg.score), nan)
     return {k: jnp.asarray(v, jnp.int32 if k == "intention" else jnp.float32) for k, v in out.items()}
