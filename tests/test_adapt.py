@@ -232,3 +232,13 @@ def test_finished_run_is_a_no_op_and_a_new_stage_one_starts_it_over(prepared):
     old = restore_model(tmp / "full" / "checkpoints", p2)
     new = restore_model(tmp / "rerun" / "checkpoints", p2)
     assert any(not np.array_equal(x, y) for x, y in zip(_leaves(old), _leaves(new)))
+
+
+def test_phnn_is_supervised_only_where_the_label_was_executed():
+    # Step 0: label == executed action; step 1: a noisy copy's corrective label.
+    action = np.array([[[0.5, 0.01], [0.5, 0.01]]], np.float32)
+    target = np.array([[[0.5, 0.01], [-1.0, -0.05]]], np.float32)
+    future_mask = np.ones((1, 2, 3), bool)
+    out = adapt.phnn_supervised_where_executed({"action": action, "target": target, "future_mask": future_mask})
+    np.testing.assert_array_equal(out["future_mask"], [[[True] * 3, [False] * 3]])
+    assert out["target"] is target and future_mask.all()  # labels kept, input untouched

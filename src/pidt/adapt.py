@@ -75,6 +75,21 @@ def rounds(params) -> list[tuple[int, int]]:
     return [(s, min(s + b, n)) for s in range(0, n, b)]
 
 
+def phnn_supervised_where_executed(batch: dict) -> dict:
+    """The PHNN is fed the DT's prediction of the label (`target`) and
+    supervised with the motion that followed the executed `action`. Where the
+    two differ (the noisy copies of rollout.noise, expert-labelled
+    exploration) that pair would teach it to undo the label's correction, and
+    the refined action would steer back onto the drift (measured: 100 %
+    off-road, docs/stage_two.md), so those steps leave its loss (future_mask
+    false); the action loss keeps them."""
+    same = np.all(np.abs(batch["target"] - batch["action"]) <= LABEL_TOLERANCE, -1)
+    return {**batch, "future_mask": batch["future_mask"] & same[..., None]}
+
+
+LABEL_TOLERANCE = np.array([1e-3, 1e-4], np.float32)  # (m/s^2, 1/m): a label equal to the executed action
+
+
 def explores(params, first_scenario: int) -> bool:
     return params.adapt.oirl and first_scenario >= params.adapt.num_scenarios // 2
 
@@ -219,7 +234,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
             items = [make_window(store.get(int(u), info[int(u)]), int(e), context, horizon) for u, e in keys]
         if rng is not None:
             items = [shuffle.random_map(w, rng) for w in items]
-        return to_window({k: np.stack([w[k] for w in items]) for k in items[0]})
+        return to_window(phnn_supervised_where_executed({k: np.stack([w[k] for w in items]) for k in items[0]}))
 
     @jax.jit
     def step_losses(weights, win):
