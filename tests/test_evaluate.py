@@ -66,6 +66,10 @@ def test_log_expert_reproduces_reference_rates(real, reference_dir, others, key)
         assert per["final_displacement"][i] == pytest.approx(roll["summary"]["log_divergence_final"], abs=0.02), \
             p.scenario_id
         want, length = _progress_along_log(roll["sdc_x"][-1], roll["sdc_y"][-1], sdc["log_x"], sdc["log_y"])
+        after_start = np.hypot(np.diff(sdc["log_x"][10:]), np.diff(sdc["log_y"][10:])).sum()
+        if after_start < E.MIN_ROUTE_M:  # no route: progress undefined (a standing SDC)
+            assert np.isnan(per["route_progress"][i]), p.scenario_id
+            continue
         # Our rollout ends within a few cm of Waymax's (test_expert): compare the
         # arc lengths in metres (a near-stationary log makes the ratio itself noisy).
         assert abs(per["route_progress"][i] - want) * length < 0.05, (p.scenario_id, per["route_progress"][i], want)
@@ -88,6 +92,49 @@ def test_aggregate_and_seed_statistics():
     ms = E.mean_std(seeds)
     assert ms["ade"]["mean"] == 3.0 and ms["ade"]["std"] == pytest.approx(np.sqrt(14 / 3))
     assert ms["collision"] == {"mean": 20.0, "std": pytest.approx(np.sqrt(200))}
+
+
+def test_field_aggregates_by_intention_on_hand_made_inputs():
+    per = {k: np.array([0.0, 1.0, 1.0, 0.0]) for k in E.SCENARIO_KEYS}
+    per.update(intention=np.array([1, 1, 2, 0]), score=np.array([0.5, 1.0, 0.0, 0.25]),
+               min_ttc=np.array([3.0, 1.0, 2.0, 0.5]), sdc_progression=np.array([1.0, np.nan, 0.5, np.nan]))
+    agg = E.aggregate(per)
+    assert agg["score"] == pytest.approx(43.75) and agg["min_ttc"] == pytest.approx(1.625)  # %, s
+    assert agg["sdc_progression"] == pytest.approx(75.0)  # scenarios without route paths left out
+    assert "intention" not in agg
+    from pidt.fieldmetrics.evaluation import aggregate_by_intention
+
+    by = aggregate_by_intention(per)
+    assert list(by) == ["stationary", "straight", "left"]  # classes without scenarios left out
+    assert by["straight"]["num_scenarios"] == 2 and by["straight"]["score"] == pytest.approx(75.0)
+    assert by["left"]["collision"] == 100.0 and np.isnan(by["stationary"]["sdc_progression"])
+
+
+def test_field_report_on_a_hand_made_result():
+    from pidt import report
+    from pidt.config import Adapt
+
+    def res(score, n_straight):
+        keys = ("route_progress", "sdc_progression", "off_route", "wrong_way", "arrival_75", "arrival_95",
+                "arrival_mean") + report.RULE_TABLE + ("offroad", "collision", "kinematic_infeasibility", "ade",
+                                                        "failure")
+        out = {k: _ms(10.0, 1.0) for k in keys}
+        out["score"] = _ms(score, 2.0)
+        out["sdc_progression"] = _ms(float("nan"), float("nan"))
+        out["by_intention"] = {"straight": dict(out, num_scenarios=n_straight), "u_turn": dict(out, num_scenarios=1)}
+        return out
+
+    results = {o: {"dt": res(55.5, 4), "pidt": res(66.25, 4)} for o in ("idm", "playback")}
+    labels = {"dt": "DT (stage one)", "pidt": "PiDT"}
+    text = report.render_field_metrics(results, labels, 3, 5)
+    assert "Waymax's `sdc_progression` on the 3 of 5 scenarios with route paths, the logged SDC path" in text
+    assert "| AR75 % | AR95 % | mAR % |" in text
+    assert "| PiDT | 10.00 ± 1.00 | — |" in text  # no route paths: blank, not nan
+    assert "| 66.25 ± 2.00 |" in text and text.count("### ") == 4
+    by = report.render_by_intention(results, labels, Adapt())
+    assert "straight 4, u-turn 1 scenarios" in by
+    assert "| Straight (4) | DT (stage one) | 10.00 ± 1.00 |" in by and "| U-turn (1) | PiDT |" in by
+    assert by.count("### ") == 7  # Tables I-III and the two field tables vs IDM and vs playback
 
 
 def _ms(mean, std):
@@ -155,13 +202,31 @@ def test_run_evaluation_writes_seed_statistics_rows_and_reports(tmp_path, womd_d
     with open(tmp_path / "reports" / "per_scenario.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == (1 + 2) * 2 * len(ids)  # (policy, seed) x others x scenarios
-    assert list(rows[0]) == ["policy", "seed", "others", "scenario_id", *E.SCENARIO_KEYS]
+    head = ["policy", "seed", "others", "scenario_id", "intention", *E.SCENARIO_KEYS]
+    assert list(rows[0])[:len(head)] == head
+    assert {"score", "arrival_mean", "at_fault_collision", "min_ttc"} <= set(rows[0])
+    assert {r["intention"] for r in rows} <= {"stationary", "straight", "left", "right", "u_turn"}
     cv = [r for r in rows if r["policy"] == "pidt" and r["seed"] == "1" and r["others"] == "playback"]
     assert [r["scenario_id"] for r in cv] == ids
     np.testing.assert_allclose([float(r["ade"]) for r in cv], runs[1]["ade"], rtol=1e-6)
     assert {r["seed"] for r in rows if r["policy"] == "log_expert"} == {""}
     md = (tmp_path / "reports" / "benchmark.md").read_text()
     assert "2 validation scenarios, 20 steps" in md and "| PiDT + OIRL + HES + PHNN |" in md
+    # Field metrics beside the paper's, and every table by intention class with its
+    # scenario count; real WOMD v1.2 has no route paths, and the report says so.
+    written = json.loads((tmp_path / "metrics" / "eval_idm.json").read_text())
+    assert {"score", "arrival_75", "arrival_95", "arrival_mean", "red_light", "ttc_step_rate",
+            "comfort_violation", "direction_compliance"} <= set(written["pidt"])
+    classes = written["pidt"]["by_intention"]
+    assert sum(c["num_scenarios"] for c in classes.values()) == len(ids)
+    assert "## Field metrics" in md and "the logged SDC path (no scenario has route paths" in md
+    for table in ("Table I by intention", "Table II by intention", "Table III by intention",
+                  "Field metrics by intention: route and arrival — vs IDM agents",
+                  "Field metrics by intention: rules and score — vs log-playback agents"):
+        assert f"### {table}" in md, table
+    some = next(iter(classes))
+    from pidt.fieldmetrics import LABELS
+    assert f"| {LABELS[some]} ({classes[some]['num_scenarios']}) | PiDT + OIRL + HES + PHNN |" in md
     assert len(list((tmp_path / "reports" / "worst").glob("*.png"))) == 1
 
 

@@ -7,12 +7,23 @@ Per scenario (SDC only, steps t0+1 .. t0+80, i.e. the simulated states):
   kinematic_infeasibility  1 if any transition exceeds the bicycle bounds
   failure        collision or offroad
   ade            mean distance to its logged position over steps where both are valid
-  route_progress SDC progress along its logged path at the last step (docs/sim.md);
-                 undefined (NaN, left out of the mean and counted) where the
-                 logged path after the start is shorter than MIN_ROUTE_M: a
-                 ratio over a standing SDC's centimetres of jitter means nothing
+  route_progress SDC route progress at the last step: Waymax's sdc_progression
+                 where the scenario has route paths, else along its logged path
+                 (docs/sim.md); route_paths says which (1 = paths).  Without
+                 paths it is undefined (NaN, left out of the mean and counted)
+                 where the logged path after the start is shorter than
+                 MIN_ROUTE_M: a ratio over a standing SDC's centimetres of
+                 jitter means nothing
 plus the matching step rates.  Rates in the reports are the share of
 scenarios (in %), as Waymax's benchmark reports episodes with an event.
+
+With `field_fn` (pidt.fieldmetrics.evaluation.field_fn(cfg, init_steps), what
+the evaluate stage passes) the metrics other benchmarks report are added per
+scenario (docs/metrics.md): route (sdc_progression, off_route, wrong_way),
+arrival rates, red-light running, at-fault collision, time to collision,
+comfort, driving-direction compliance, the aggregate score, and the SDC's
+intention class.  This module does not import them, so the training stages'
+closed-loop monitor (paper metrics only) does not depend on their code.
 """
 
 from __future__ import annotations
@@ -40,6 +51,10 @@ MIN_ROUTE_M = 5.0
 # actor_builder(policy_params) -> Actor controlling the SDC; built inside jit
 # so that learned weights are arguments, not constants.
 ActorBuilder = Callable[[Any], agents.Actor]
+# field_fn(final, paper) -> {metric: [B]}: extra per-scenario metrics of a
+# batch of finished rollouts (final: {"state", "timesteps", "metrics",
+# "log_route_ok"}, batched; paper: {"offroad", "collision"} [B]).
+FieldFn = Callable[[dict, dict], dict]
 
 
 def logged_path_length(log, sdc, t0):
@@ -79,7 +94,9 @@ def scenario_summary(m: dict, sdc_valid, route_length=jnp.inf) -> dict:
 
 @functools.lru_cache(maxsize=32)
 def _compiled(actor_builder: ActorBuilder, others: str, init_steps: int, num_steps: int, max_edge: int,
-              keep_paths: bool):
+              keep_paths: bool, keep_final: bool = False):
+    """jit(vmap) of one closed-loop run: (per-scenario results, the finished
+    rollout for the field metrics when keep_final, else None)."""
     def run(scenario, policy_params):
         state = reset(scenario, max_edge, init_steps)
         actor = agents.combine(actor_builder(policy_params), others_actor(others))
@@ -93,22 +110,30 @@ def _compiled(actor_builder: ActorBuilder, others: str, init_steps: int, num_ste
             res["sdc_xy"] = jnp.stack([traj.x[sdc, out.timesteps], traj.y[sdc, out.timesteps]], -1)
             res["overlap_steps"] = m["overlap"].value
             res["offroad_steps"] = m["offroad"].value
-        return res
+        final = {"state": out.final_state, "timesteps": out.timesteps, "metrics": m,
+                 "log_route_ok": logged_path_length(state.log_trajectory, sdc, init_steps - 1) >= MIN_ROUTE_M
+                 } if keep_final else None
+        return res, final
 
     return jax.jit(jax.vmap(run, in_axes=(0, None)))
 
 
 def evaluate_batch(actor_builder: ActorBuilder, policy_params, batch_scenario, *, others: str,
-                   init_steps: int = 11, num_steps: int = 80, keep_paths: bool = False) -> dict:
-    """Per-scenario results (numpy [B]) for one batched Scenario."""
+                   init_steps: int = 11, num_steps: int = 80, keep_paths: bool = False,
+                   field_fn: FieldFn | None = None) -> dict:
+    """Per-scenario results (numpy [B]) for one batched Scenario: the paper's
+    metrics, and field_fn's where given (see FieldFn)."""
     fn = _compiled(actor_builder, others, init_steps, num_steps,
-                   edge_table_size(batch_scenario.roadgraph_points), keep_paths)
-    return jax.tree_util.tree_map(np.asarray, fn(batch_scenario, policy_params))
+                   edge_table_size(batch_scenario.roadgraph_points), keep_paths, field_fn is not None)
+    res, final = fn(batch_scenario, policy_params)
+    if field_fn is not None:
+        res = {**res, **field_fn(final, {k: res[k] for k in ("offroad", "collision")})}
+    return jax.tree_util.tree_map(np.asarray, res)
 
 
 def evaluate_scenarios(actor_builder: ActorBuilder, policy_params, parsed: list, *, others: str,
                        batch_size: int = 8, init_steps: int = 11, num_steps: int = 80,
-                       keep_paths: bool = False) -> dict:
+                       keep_paths: bool = False, field_fn: FieldFn | None = None) -> dict:
     """Runs every scenario (list of ParsedScenario); returns arrays [num_scenarios]."""
     from pidt.womd.reader import stack_scenarios
 
@@ -117,22 +142,39 @@ def evaluate_scenarios(actor_builder: ActorBuilder, policy_params, parsed: list,
         chunk = parsed[i:i + batch_size]
         padded = chunk + [chunk[-1]] * (batch_size - len(chunk))
         res = evaluate_batch(actor_builder, policy_params, stack_scenarios([p.scenario for p in padded]),
-                             others=others, init_steps=init_steps, num_steps=num_steps, keep_paths=keep_paths)
+                             others=others, init_steps=init_steps, num_steps=num_steps, keep_paths=keep_paths,
+                             field_fn=field_fn)
         parts.append({k: v[:len(chunk)] for k, v in res.items()})
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def aggregate(per_scenario: dict) -> dict:
-    """Scenario means: event rates in %, ADE in m, route progress in %."""
-    pct = ("offroad", "collision", "kinematic_infeasibility", "failure", "offroad_step_rate",
-           "collision_step_rate")
+# Per-scenario arrays that are not metrics to average.
+_NOT_METRICS = ("intention", "sdc_xy", "overlap_steps", "offroad_steps")
+# Averaged in their unit, not as a share in %: metres, and the field metrics'
+# seconds and metres (pidt.fieldmetrics.NOT_PERCENT; a test keeps them equal).
+_NOT_PERCENT = ("ade", "final_displacement", "min_ttc", "against_direction_m")
+
+
+def metric_keys(per_scenario: dict) -> list:
+    """The metrics of a result, in order: the paper's (SCENARIO_KEYS), then the field metrics."""
+    rest = [k for k in per_scenario if k not in SCENARIO_KEYS and k not in _NOT_METRICS]
+    return [k for k in SCENARIO_KEYS if k in per_scenario] + rest
+
+
+def aggregate(per_scenario: dict, mask=None) -> dict:
+    """Scenario means (of the scenarios in `mask`, default all): event rates and
+    shares in %, ADE / displacement in m, route progress in %, min TTC in s;
+    NaN entries (e.g. route metrics without route paths) are left out."""
     out = {}
-    for k in SCENARIO_KEYS:
+    for k in metric_keys(per_scenario):
         v = np.asarray(per_scenario[k], np.float64)
+        if mask is not None:
+            v = v[np.asarray(mask, bool)]
         mean = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
-        out[k] = 100.0 * mean if k in pct or k == "route_progress" else mean
+        out[k] = mean if k in _NOT_PERCENT else 100.0 * mean
     # How many scenarios the route-progress mean is over (the others have no route).
-    out["route_progress_scenarios"] = float(np.isfinite(np.asarray(per_scenario["route_progress"])).sum())
+    prog = np.asarray(per_scenario["route_progress"], np.float64)
+    out["route_progress_scenarios"] = float(np.isfinite(prog if mask is None else prog[np.asarray(mask, bool)]).sum())
     return out
 
 
