@@ -127,7 +127,7 @@ train:                     # AdamW, linear warmup + cosine decay (paper gives no
 
 policy:                    # closed-loop DT policy
   target_return: 80.0      # initial return-to-go, decreased by each reward
-  refine: true             # apply the PHNN-refined action when a PHNN is present
+  refine: false            # apply the PHNN-refined action (the paper: true); off: measured worse (docs/stage_two.md)
 
 adapt:                     # stage two: online imitative RL (paper Alg. 1)
   oirl: true               # exploration rollouts of the policy in the second half

@@ -6,7 +6,7 @@ failure and ADE are logged with dvclive against the training step, so the
 learning curves show driving, not only the loss.
 
 The monitor's policy settings are fixed (return-to-go target =
-model.return_scale, PHNN refinement on when the net has one, 8 scenarios
+model.return_scale, the DT's own actions without PHNN refinement, 8 scenarios
 per batch) so that changing evaluation-only params (policy.*, evaluate.*)
 never makes DVC retrain a model."""
 
@@ -30,7 +30,7 @@ class ClosedLoopMonitor:
         from pidt.config import Policy
         from pidt.scenario_store import read_scenario_dir
 
-        policy = Policy(target_return=params.model.return_scale, refine=True)
+        policy = Policy(target_return=params.model.return_scale, refine=False)
         self.params = dataclasses.replace(params, policy=policy)
         self.others = others
         self.parsed = list(read_scenario_dir(scenario_dir))

@@ -39,7 +39,10 @@ def policies(params, models: Path):
         p = adapt.stage_two_params(params, seed)
         net = restore_model(models / "stage_two" / f"seed-{seed}" / "checkpoints", p)
         seeds.append((seed, *closed_loop.dt_policy(net, p, precision=params.evaluate.precision)))
-    out.append(("pidt", report.ablation_name(params.adapt), seeds))
+    label = report.ablation_name(params.adapt)
+    if params.adapt.phnn and not params.policy.refine:
+        label += " (PHNN trained, actions not refined: policy.refine false)"
+    out.append(("pidt", label, seeds))
     return out
 
 
