@@ -22,7 +22,8 @@ def _raw(**adapt_kw):
         "obs": {"history": 3, "num_objects": 3, "num_polylines": 4, "points_per_polyline": 5,
                 "roadgraph_candidates": 200},
         "model": {"tiny": {"width": 16, "blocks": 1, "heads": 2, "point_width": 8}, "phnn": {"hidden": 8}},
-        "train": {"steps": 3, "batch_size": 8, "warmup_steps": 1, "checkpoint_every": 100, "log_every": 1},
+        "train": {"steps": 3, "batch_size": 8, "warmup_steps": 1, "checkpoint_every": 100, "log_every": 1,
+                  "monitor_every": 0},  # no monitor split here (tests/test_train.py covers the monitor)
         "rollout": {"batch_size": 8},
         "adapt": {"num_scenarios": 16, "buffer_transitions": 640, "iterations": 3,
                   "hes": {"capacity": 64, "every": 8, "ratio": 0.5}, **adapt_kw},
