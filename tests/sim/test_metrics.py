@@ -69,3 +69,22 @@ def test_chunked_nearest_edge_equals_exhaustive(official_scenario):
     d2 = ((q[:, :1] - e.x) ** 2 + (q[:, 1:] - e.y) ** 2 + ((qz[:, None] - e.z) * 2) ** 2)
     brute = np.argmin(np.where(e.valid, d2, np.inf), axis=-1)
     np.testing.assert_array_equal(np.asarray(fast), brute)
+
+
+def test_nearest_edge_of_a_few_queries_equals_exhaustive(official_scenario):
+    # 4 queries (the SDC's corners, as rewards and the evaluation ask) take
+    # the path without the unconditional exhaustive pass.
+    sc = official_scenario.scenario
+    st = sim.reset(sc, count_road_edges(sc.roadgraph_points))
+    rng = np.random.default_rng(2)
+    sdc = int(np.argmax(sc.object_metadata.is_sdc))
+    cx, cy = sc.log_trajectory.x[sdc, 10], sc.log_trajectory.y[sdc, 10]
+    q = np.concatenate([rng.normal([cx, cy], 30.0, (60, 2)), rng.uniform(-2000, 2000, (8, 2)),
+                        np.stack([st.road_edges.x[:4], st.road_edges.y[:4]], -1)]).astype(np.float32)
+    qz = np.full(q.shape[0], float(sc.log_trajectory.z[sdc, 10]), np.float32)
+    quads = lambda a: a.reshape(-1, 4, *a.shape[1:])
+    fast = jax.jit(jax.vmap(lambda x, y, z: M.nearest_edge(st, x, y, z)))(
+        quads(q[:, 0]), quads(q[:, 1]), quads(qz)).reshape(-1)
+    e = st.road_edges
+    d2 = ((q[:, :1] - e.x) ** 2 + (q[:, 1:] - e.y) ** 2 + ((qz[:, None] - e.z) * 2) ** 2)
+    np.testing.assert_array_equal(np.asarray(fast), np.argmin(np.where(e.valid, d2, np.inf), axis=-1))

@@ -104,7 +104,8 @@ def nearest_edge(state: SimState, qx, qy, qz):
 
     # Settle the unsure queries UNSURE_BUDGET at a time with the exhaustive
     # search; one pass almost always settles all of them, so the loop (which
-    # under vmap runs until every scenario of the batch is settled) rarely runs.
+    # under vmap runs until every scenario of the batch is settled) rarely
+    # runs more than once.
     budget = min(UNSURE_BUDGET, num_q)
 
     def settle(carry):
@@ -114,7 +115,13 @@ def nearest_edge(state: SimState, qx, qy, qz):
         slot = slot.at[ix].set(jnp.where(todo, full_search(ix), slot[ix]))
         return slot, unsure.at[ix].set(False)
 
-    carry = settle((slot, unsure))  # one pass outside the loop: usually all it takes
+    carry = (slot, unsure)
+    if num_q > budget:
+        # Many queries (every object's corners): some are almost always
+        # unsure, so one pass outside the loop is usually all it takes.  With
+        # a few (the SDC's 4 corners) they almost never are, and that pass
+        # would be an exhaustive search every step (2.6x the cost).
+        carry = settle(carry)
     slot, _ = jax.lax.while_loop(lambda c: c[1].any(), settle, carry)
     return slot
 
