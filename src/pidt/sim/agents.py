@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Callable, NamedTuple
 
+import jax
 import jax.numpy as jnp
 from flax import struct
 
@@ -156,14 +157,19 @@ def idm_output(state: SimState, controlled, p: IDMParams = IDMParams()) -> Agent
     spacing = p.lookahead_distance / p.lookahead_points
     distances = jnp.arange(p.lookahead_points + 1, dtype=jnp.float32) * spacing  # [K]
     corners = geometry.box_corners(cur.x, cur.y, cur.yaw, length, width)
-    hits = geometry.lookahead_overlap(corners, cur.yaw, distances)  # [K, i, j]
-    hits = hits & cur.valid[None, :, None] & cur.valid[None, None, :] & ~jnp.eye(num, dtype=bool)
-    hit_at = hits.any(axis=-1)  # [K, i]
+    prep = geometry.lookahead_prepare(corners, cur.yaw)
+    pair_ok = cur.valid[:, None] & cur.valid[None, :] & ~jnp.eye(num, dtype=bool)
+
+    def at_distance(d):  # one lookahead copy: which agents hit something, and the slowest hit
+        hits = geometry.lookahead_overlap_at(prep, d) & pair_ok  # [i, j]
+        return hits.any(axis=-1), jnp.min(jnp.where(hits, speed[None, :], jnp.inf), axis=-1)
+
+    # One distance at a time: the [K, O, O] hit table is never materialised.
+    hit_at, hit_speed = jax.lax.map(at_distance, distances)  # [K, i] each
     has_leader = hit_at.any(axis=0)
     first = jnp.argmax(hit_at, axis=0)  # [i]
     lead_dist = jnp.where(first == 0, 0.1, distances[first])
-    first_hits = jnp.take_along_axis(hits, first[None, :, None], axis=0)[0]  # [i, j]
-    lead_speed = jnp.min(jnp.where(first_hits, speed[None, :], jnp.inf), axis=-1)
+    lead_speed = jnp.take_along_axis(hit_speed, first[None, :], axis=0)[0]  # the first hit's slowest object
     lead_speed = jnp.where(has_leader, lead_speed, 0.0)
 
     dv = speed - lead_speed
