@@ -153,6 +153,51 @@ stages:
       - metrics/adapt:
           cache: false
 
+  baselines:
+    cmd: python stages/baselines.py
+    deps:
+      - stages/baselines.py
+      - src/pidt/__init__.py
+      - src/pidt/config.py
+      - src/pidt/stage.py
+      - src/pidt/io.py
+      - src/pidt/datatypes.py
+      - src/pidt/episodes.py
+      - src/pidt/expert.py
+      - src/pidt/obs.py
+      - src/pidt/obs_types.py
+      - src/pidt/records.py
+      - src/pidt/rewards.py
+      - src/pidt/runs.py
+      - src/pidt/scenario_store.py
+      - src/pidt/train.py
+      - src/pidt/baselines
+      - src/pidt/data
+      - src/pidt/env
+      - src/pidt/models
+      - src/pidt/sim
+      - src/pidt/womd
+      - data/scenarios
+      - data/expert
+    params:
+      - baselines
+      - sim
+      - reward
+      - obs
+      - model.size
+      - model.tiny
+      - model.small
+      - model.large
+      - evaluate.seeds
+    outs:
+      # As the other training stages: an interrupted run resumes, a run whose
+      # params (its own family's), code or data changed starts over (run.json).
+      - models/baselines:
+          persist: true
+    plots:
+      - metrics/baselines:
+          cache: false
+
   evaluate:
     cmd: python stages/evaluate.py
     deps:
@@ -183,11 +228,15 @@ stages:
       - src/pidt/models
       - src/pidt/sim
       - src/pidt/womd
+      - src/pidt/baselines
+      - src/pidt/env
       - data/scenarios
       - models/stage_one
       - models/stage_two
+      - models/baselines
     params:
       - evaluate
+      - baselines
       - policy
       - sim
       - reward

@@ -130,3 +130,79 @@ evaluate:                  # closed-loop evaluation (Tables II-III)
   batch_size: 8            # scenarios per jit(vmap) call
   worst_n: 3               # worst scenarios rendered to reports/worst
   precision: float32       # learned policies' weights: float32 | bfloat16 | int8 (deployed controller)
+
+baselines:                 # the other rows of Tables II-III (stage baselines, docs/baselines.md)
+  # Rows trained (one run per seed in evaluate.seeds) and scored by evaluate.
+  rows: [wayformer, bc_delta, bc_delta_discrete, dqn_idm, dqn_playback, ppo, dqfd, sac, bc_sac]
+  hidden: 256              # head MLP width on the DT's scene encoder token (model.size preset)
+  num_envs: 16             # scenarios played together per training rollout (80 steps each)
+  reward_scale: 0.1        # rewards enter the RL losses scaled (returns stay in the paper's units)
+  greedy_every: 4          # iterations between greedy closed-loop checks (learning curves)
+  greedy_envs: 16          # training scenarios of those checks (never validation)
+  checkpoint_every: 8      # iterations between checkpoints of the whole training state
+  bins:                    # discrete action spaces (paper: not given), bin centres, ascending
+    accel: [-6.0, -2.0, -0.5, 0.0, 0.5, 2.0, 6.0]                       # m/s^2 } bicycle discrete:
+    curvature: [-0.2, -0.08, -0.03, -0.01, 0.0, 0.01, 0.03, 0.08, 0.2]  # 1/m   } 7 x 9 = 63 actions
+    dx: [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8,
+         1.9, 2.0, 2.1, 2.2, 2.3, 2.4, 2.5, 2.6, 2.7, 2.8, 2.9, 3.0]    # m per step } delta discrete:
+    dy: [-0.02, -0.005, 0.0, 0.005, 0.02]                               # m per step } one head each
+    dyaw: [-0.1, -0.04, -0.015, -0.005, 0.0, 0.005, 0.015, 0.04, 0.1]   # rad per step }
+  bc:                      # BC Delta, BC Delta discrete, Wayformer-style (expert steps)
+    steps: 300
+    batch_size: 64
+    lr: 0.001
+    horizon: 10            # Wayformer-style: future positions predicted (<= rollout.future_steps)
+  dqn:                     # double DQN, target network, replay
+    iterations: 16         # rollouts of num_envs episodes, each followed by updates_per_iteration updates
+    iterations_idm: 8      # the row trained vs IDM (IDM env steps cost ~10x)
+    updates_per_iteration: 24
+    batch_size: 64
+    lr: 0.0005
+    discount: 0.95
+    target_every: 40       # updates between target-network copies
+    epsilon_start: 1.0
+    epsilon_end: 0.05
+    epsilon_fraction: 0.5  # share of the env steps epsilon decays over
+    replay_capacity: 20480
+  dqfd:                    # DQN + expert replay, n-step returns, large-margin loss
+    iterations: 16
+    iterations_idm: 8
+    updates_per_iteration: 24
+    batch_size: 64
+    lr: 0.0005
+    discount: 0.95
+    target_every: 40
+    epsilon_start: 1.0
+    epsilon_end: 0.05
+    epsilon_fraction: 0.5
+    replay_capacity: 20480
+    pretrain_updates: 150  # expert batches only, before the first rollout
+    demo_ratio: 0.25       # share of each batch from the expert replay
+    n_step: 5
+    n_step_weight: 1.0
+    margin: 0.8
+    margin_weight: 1.0
+    weight_decay: 0.00001
+  ppo:                     # clipped surrogate, GAE, on-policy batches
+    iterations: 12
+    epochs: 2
+    minibatch_size: 128
+    lr: 0.0003
+    discount: 0.95
+    gae_lambda: 0.9
+    clip: 0.2
+    value_weight: 0.5
+    entropy_weight: 0.001
+  sac:                     # tanh-Gaussian actor, twin critics, entropy tuning; bc_* for BC-SAC
+    iterations: 16
+    updates_per_iteration: 16
+    batch_size: 64
+    lr: 0.0003
+    alpha_lr: 0.0003
+    discount: 0.95
+    tau: 0.01
+    init_temperature: 0.1
+    target_entropy: null   # null = -action_dim
+    replay_capacity: 20480
+    bc_weight: 1.0
+    bc_batch_size: 32

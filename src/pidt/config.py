@@ -30,7 +30,7 @@ import types
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+from typing import Any, Literal, Optional, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
@@ -376,6 +376,123 @@ class Evaluate(Section):
     precision: Literal["float32", "bfloat16", "int8"] = "float32"
 
 
+# ---- Baselines: the other rows of the paper's Tables II-III (pidt.baselines)
+
+BASELINE_ROWS = ("wayformer", "bc_delta", "bc_delta_discrete", "dqn_idm", "dqn_playback", "ppo", "dqfd",
+                 "sac", "bc_sac")
+BaselineRow = Literal["wayformer", "bc_delta", "bc_delta_discrete", "dqn_idm", "dqn_playback", "ppo", "dqfd",
+                      "sac", "bc_sac"]
+
+
+@dataclass(frozen=True)
+class Bins(Section):
+    # Discrete action spaces (the paper gives no bins): bin centres per
+    # dimension, ascending; denser near zero, where expert actions lie.
+    # bicycle_discrete is the product accel x curvature (63 actions).
+    accel: tuple[float, ...] = param((-6.0, -2.0, -0.5, 0.0, 0.5, 2.0, 6.0), nonempty=True)  # m/s^2
+    curvature: tuple[float, ...] = param((-0.2, -0.08, -0.03, -0.01, 0.0, 0.01, 0.03, 0.08, 0.2),
+                                         nonempty=True)  # 1/m
+    # delta_discrete: one categorical per dimension, (dx, dy) in the SDC frame.
+    dx: tuple[float, ...] = param(tuple(round(0.1 * i, 1) for i in range(31)), nonempty=True)  # m per step
+    dy: tuple[float, ...] = param((-0.02, -0.005, 0.0, 0.005, 0.02), nonempty=True)  # m per step
+    dyaw: tuple[float, ...] = param((-0.1, -0.04, -0.015, -0.005, 0.0, 0.005, 0.015, 0.04, 0.1),
+                                    nonempty=True)  # rad per step
+
+
+@dataclass(frozen=True)
+class BaselineBC(Section):
+    # BC Delta, BC Delta (discrete), Wayformer-style: supervised on single expert steps.
+    steps: int = param(300, min=1)
+    batch_size: int = param(64, min=1)
+    lr: float = param(1e-3, gt=0.0)
+    horizon: int = param(10, min=2, max=80)  # Wayformer-style: future positions predicted (<= rollout.future_steps)
+
+
+@dataclass(frozen=True)
+class BaselineDQN(Section):
+    # DQN: iterations of (num_envs episodes played epsilon-greedy, then
+    # updates_per_iteration gradient steps on replay batches).
+    iterations: int = param(16, min=1)
+    iterations_idm: int = param(8, min=1)  # the row trained against IDM (its env steps cost ~10x)
+    updates_per_iteration: int = param(24, min=1)
+    batch_size: int = param(64, min=2)
+    lr: float = param(5e-4, gt=0.0)
+    discount: float = param(0.95, gt=0.0, max=1.0)
+    target_every: int = param(40, min=1)  # updates between copies to the target network
+    epsilon_start: float = param(1.0, min=0.0, max=1.0)
+    epsilon_end: float = param(0.05, min=0.0, max=1.0)
+    epsilon_fraction: float = param(0.5, gt=0.0, max=1.0)  # share of the env steps epsilon decays over
+    replay_capacity: int = param(20480, min=1)  # transitions (default: every transition of the run)
+
+
+@dataclass(frozen=True)
+class BaselineDQfD(BaselineDQN):
+    # DQfD: DQN plus expert transitions in their own replay (kept for good).
+    pretrain_updates: int = param(150, min=0)  # on expert batches only, before the first rollout
+    demo_ratio: float = param(0.25, gt=0.0, lt=1.0)  # share of each batch from the expert replay
+    n_step: int = param(5, min=2)
+    n_step_weight: float = param(1.0, min=0.0)
+    margin: float = param(0.8, gt=0.0)  # large-margin loss l(a_E, a) for a != a_E
+    margin_weight: float = param(1.0, min=0.0)
+    weight_decay: float = param(1e-5, min=0.0)  # the paper's L2 term
+
+
+@dataclass(frozen=True)
+class BaselinePPO(Section):
+    iterations: int = param(12, min=1)  # on-policy batches of num_envs episodes
+    epochs: int = param(2, min=1)
+    minibatch_size: int = param(128, min=2)
+    lr: float = param(3e-4, gt=0.0)
+    discount: float = param(0.95, gt=0.0, max=1.0)
+    gae_lambda: float = param(0.9, min=0.0, max=1.0)
+    clip: float = param(0.2, gt=0.0)
+    value_weight: float = param(0.5, min=0.0)
+    entropy_weight: float = param(0.001, min=0.0)
+
+
+@dataclass(frozen=True)
+class BaselineSAC(Section):
+    iterations: int = param(16, min=1)
+    updates_per_iteration: int = param(16, min=1)
+    batch_size: int = param(64, min=2)
+    lr: float = param(3e-4, gt=0.0)
+    alpha_lr: float = param(3e-4, gt=0.0)
+    discount: float = param(0.95, gt=0.0, max=1.0)
+    tau: float = param(0.01, gt=0.0, max=1.0)  # Polyak step of the target critic
+    init_temperature: float = param(0.1, gt=0.0)
+    target_entropy: Optional[float] = None  # None: -action_dim (SAC's default)
+    replay_capacity: int = param(20480, min=1)
+    # BC-SAC only: weight of -log pi(a_E | s_E) and expert samples per update.
+    bc_weight: float = param(1.0, min=0.0)
+    bc_batch_size: int = param(32, min=1)
+
+
+@dataclass(frozen=True)
+class Baselines(Section):
+    # Which rows the baselines stage trains (and evaluate scores), each once
+    # per seed in evaluate.seeds (docs/baselines.md).
+    rows: tuple[BaselineRow, ...] = param(BASELINE_ROWS)
+    hidden: int = param(256, min=1)  # the head MLP's width on the scene encoder's token
+    num_envs: int = param(16, min=1)  # scenarios played together in training rollouts
+    # Rewards enter the RL losses multiplied by this (returns up to ~80 and
+    # penalties of -10 per step would make value targets of hundreds).
+    reward_scale: float = param(0.1, gt=0.0)
+    greedy_every: int = param(4, min=1)  # iterations between greedy closed-loop checks (learning curves)
+    greedy_envs: int = param(16, min=1)  # training scenarios of those checks (fixed, not validation)
+    checkpoint_every: int = param(8, min=1)  # iterations (BC rows: steps / 100) between checkpoints
+    bins: Bins = field(default_factory=Bins)
+    bc: BaselineBC = field(default_factory=BaselineBC)
+    dqn: BaselineDQN = field(default_factory=BaselineDQN)
+    dqfd: BaselineDQfD = field(default_factory=BaselineDQfD)
+    ppo: BaselinePPO = field(default_factory=BaselinePPO)
+    sac: BaselineSAC = field(default_factory=BaselineSAC)
+
+    def _validate(self, prefix: str) -> None:
+        if len(set(self.rows)) != len(self.rows):
+            raise ConfigError(f"{_join(prefix, 'rows')}: {list(self.rows)} lists a row twice; allowed: each "
+                              f"of {', '.join(BASELINE_ROWS)} at most once")
+
+
 @dataclass(frozen=True)
 class Params(Section):
     """The whole of ``params.yaml``."""
@@ -396,6 +513,7 @@ class Params(Section):
     policy: Policy = field(default_factory=Policy)
     adapt: Adapt = field(default_factory=Adapt)
     evaluate: Evaluate = field(default_factory=Evaluate)
+    baselines: Baselines = field(default_factory=Baselines)
 
     def _validate(self, prefix: str) -> None:
         if self.model.max_timestep < self.sim.rollout_steps:

@@ -38,6 +38,10 @@ def policies(params, models: Path):
         net = restore_model(models / "stage_two" / f"seed-{seed}" / "checkpoints", p)
         seeds.append((seed, *closed_loop.dt_policy(net, p, precision=params.evaluate.precision)))
     out.append(("pidt", report.ablation_name(params.adapt), seeds))
+    if params.baselines.rows:  # the other rows of Tables II-III and their random references
+        from pidt.baselines.run import evaluation_policies
+
+        out.extend(evaluation_policies(params, models / "baselines"))
     return out
 
 
@@ -85,8 +89,13 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
         writer.writerows(rows)
         (tmp / "per_scenario.csv").write_text(buf.getvalue())
         note = f"Scenarios from {scenario_dir} (data.womd.validation = {params.data.womd.validation})."
+        extra = ""
+        if params.baselines.rows and any(r in labels for r in params.baselines.rows):
+            from pidt.baselines.summary import cpu_scale_section
+
+            extra = cpu_scale_section(results, params, models / "baselines")
         (tmp / "benchmark.md").write_text(report.render(results, labels, params.adapt, len(parsed),
-                                                        params.evaluate.seeds, note, sim.rollout_steps))
+                                                        params.evaluate.seeds, note, sim.rollout_steps, extra))
         if params.evaluate.worst_n and worst_source is not None:
             save_worst_scenarios(tmp / "worst", parsed, worst_source, params.evaluate.worst_n, sim.init_steps)
     return results

@@ -20,6 +20,26 @@ PAPER_TABLE3 = {"BC": ((4.35, 0.27), (99.00, 0.39)), "PiDT": ((3.17, 0.22), (104
 # Our policy names -> the paper's row they correspond to.
 PAPER_NAME = {"bc": "BC (bicycle)", "dt": "DT", "onlinedt": "OnlineDT", "pidt": "PiDT"}
 
+# The baseline rows (pidt.baselines, stage baselines).  Where the paper gives
+# no std the entry is (value, None); None: no number in the paper.
+PAPER_TABLE2.update({
+    "Wayformer": ((7.89, None), (10.68, None), (5.40, None), (2.38, None), (123.58, None)),
+    "LatentDriver": ((2.33, 0.13), (3.17, 0.04), (4.78, None), None, (99.57, 0.1)),
+    "BC (Delta)": ((4.14, 2.04), (5.83, 1.09), (0.18, 0.16), (6.28, 1.93), (79.58, 24.98)),
+    "BC (Delta, discrete)": ((4.42, 0.19), (5.97, 0.10), (66.25, 0.22), (2.98, 0.06), (98.82, 3.46)),
+    "DQN (IDM)": ((3.74, 0.90), (6.50, 0.31), (0.00, 0.00), (9.83, 0.48), (177.91, 5.67)),
+    "DQN (playback)": ((4.31, 1.09), (4.91, 0.70), (0.00, 0.00), (10.74, 0.53), (215.26, 38.20)),
+    "PPO": ((3.95, None), (4.72, None), (0.00, None), None, (98.26, None)),
+    "DQfD": ((3.83, 0.96), (2.99, 0.81), (0.00, 0.00), (5.3, 1.35), (98.77, 12.53)),
+})
+PAPER_TABLE3.update({"SAC": ((6.66, 0.44), (77.82, 8.21)), "BC-SAC": ((3.35, 0.31), (95.26, 8.64))})
+PAPER_NAME.update({"wayformer": "Wayformer", "bc_delta": "BC (Delta)", "bc_delta_discrete": "BC (Delta, discrete)",
+                   "dqn_idm": "DQN (IDM)", "dqn_playback": "DQN (playback)", "ppo": "PPO", "dqfd": "DQfD",
+                   "sac": "SAC", "bc_sac": "BC-SAC"})
+PAPER_NAME_TABLE3 = {"bc": "BC", "pidt": "PiDT", "sac": "SAC", "bc_sac": "BC-SAC"}
+# Rows with the paper's numbers only (no public method to re-run): label -> paper key.
+PAPER_ONLY = {"LatentDriver (paper's numbers only: no public method to re-run)": "LatentDriver"}
+
 TABLE2_KEYS = ("offroad", "collision", "kinematic_infeasibility", "ade", "route_progress")
 
 
@@ -39,13 +59,18 @@ def _ms(v) -> str:
         return f"{v['mean']:.2f} ± {v['std']:.2f}"
     if v is None:
         return "—"
-    return f"{v[0]:.2f} ± {v[1]:.2f}"
+    return f"{v[0]:.2f}" if v[1] is None else f"{v[0]:.2f} ± {v[1]:.2f}"
+
+
+def _paper_means(paper) -> str:
+    return " / ".join("—" if x is None else f"{x[0]:.2f}" for x in paper) if paper else "—"
 
 
 def render(results: dict, labels: dict, adapt, num_scenarios: int, seeds, data_note: str,
-           rollout_steps: int = 80) -> str:
+           rollout_steps: int = 80, extra: str = "") -> str:
     """results[others][policy][metric] = {"mean", "std"}; labels[policy] = display name;
-    rollout_steps: the controlled steps of each closed-loop run (sim.rollout_steps)."""
+    rollout_steps: the controlled steps of each closed-loop run (sim.rollout_steps);
+    extra: markdown appended after the tables (the baselines' notes)."""
     idm, playback = results["idm"], results["playback"]
     lines = [
         "# Closed-loop benchmark",
@@ -83,8 +108,10 @@ def render(results: dict, labels: dict, adapt, num_scenarios: int, seeds, data_n
     ]
     for policy, res in idm.items():
         paper = PAPER_TABLE2.get(PAPER_NAME.get(policy, ""))
-        ptxt = " / ".join(f"{m:.2f}" for m, _ in paper) if paper else "—"
-        lines.append(f"| {labels[policy]} | " + " | ".join(_ms(res[k]) for k in TABLE2_KEYS) + f" | {ptxt} |")
+        lines.append(f"| {labels[policy]} | " + " | ".join(_ms(res[k]) for k in TABLE2_KEYS)
+                     + f" | {_paper_means(paper)} |")
+    for label, key in PAPER_ONLY.items():
+        lines.append(f"| {label} | " + " | ".join(["—"] * len(TABLE2_KEYS)) + f" | {_paper_means(PAPER_TABLE2[key])} |")
     lines += [
         "",
         "## Table III — vs log-playback agents",
@@ -93,8 +120,10 @@ def render(results: dict, labels: dict, adapt, num_scenarios: int, seeds, data_n
         "|---|---|---|---|---|",
     ]
     for policy, res in playback.items():
-        paper = PAPER_TABLE3.get({"bc": "BC", "pidt": "PiDT"}.get(policy, ""))
+        paper = PAPER_TABLE3.get(PAPER_NAME_TABLE3.get(policy, ""))
         pf, pr = (_ms(paper[0]), _ms(paper[1])) if paper else ("—", "—")
         lines.append(f"| {labels[policy]} | {_ms(res['failure'])} | {_ms(res['route_progress'])} | {pf} | {pr} |")
     lines.append("")
+    if extra:
+        lines += [extra, ""]
     return "\n".join(lines)
