@@ -40,6 +40,15 @@ def gae(rewards, dones, values, discount: float, lam: float):
     return jax.vmap(one)(rewards, dones.astype(jnp.float32), values)
 
 
+def clipped_policy_loss(logp, behaviour_logp, adv, clip: float):
+    """(clipped surrogate loss, share of samples whose ratio is outside 1 +- clip):
+    -mean min(ratio A, clip(ratio, 1 - clip, 1 + clip) A), ratio = pi / pi_behaviour
+    (rlax.clipped_surrogate_pg_loss)."""
+    ratio = jnp.exp(logp - behaviour_logp)
+    pg = rlax.clipped_surrogate_pg_loss(ratio, adv, clip)
+    return pg, jnp.mean((jnp.abs(ratio - 1.0) > clip).astype(jnp.float32))
+
+
 def ppo_loss(params, graphdef, batch: dict, clip: float, value_weight: float, entropy_weight: float):
     """batch: obs (packed) [M], u [M, A], logp [M] (behaviour), adv [M] (normalised), ret [M]."""
     ac = nnx.merge(graphdef, params)
@@ -47,13 +56,11 @@ def ppo_loss(params, graphdef, batch: dict, clip: float, value_weight: float, en
     token = policy.features(unpack_obs(batch["obs"]))
     out = policy.head(token)
     logp = log_prob_u(out, batch["u"])
-    ratio = jnp.exp(logp - batch["logp"])
-    pg = rlax.clipped_surrogate_pg_loss(ratio, batch["adv"], clip)
+    pg, clipped = clipped_policy_loss(logp, batch["logp"], batch["adv"], clip)
     v = value_head(token)
     vl = 0.5 * jnp.mean((v - batch["ret"]) ** 2)
     ent = jnp.mean(base_dist(out).entropy())
     loss = pg + value_weight * vl - entropy_weight * ent
-    clipped = jnp.mean((jnp.abs(ratio - 1.0) > clip).astype(jnp.float32))
     return loss, {"loss": loss, "policy_loss": pg, "value_loss": vl, "entropy": ent, "clip_fraction": clipped,
                   "approx_kl": jnp.mean(batch["logp"] - logp)}
 
