@@ -84,8 +84,8 @@ def test_env_replaying_the_expert_matches_the_expert_rollout(scenes, others):
     # The observation before step t: reset's, then each step's new one.
     first = np.asarray(obs0.sdc)[:, None]
     sdc_obs = np.concatenate([first, np.swapaxes(np.asarray(obs.sdc), 0, 1)[:, :-1]], axis=1)
-    np.testing.assert_allclose(sdc_obs, ep["obs.sdc"], atol=1e-4)
-    np.testing.assert_allclose(np.swapaxes(np.asarray(obs.roadgraph), 0, 1)[:, :-1], ep["obs.roadgraph"][:, 1:],
+    np.testing.assert_allclose(sdc_obs, np.asarray(ep["obs"].sdc), atol=1e-4)
+    np.testing.assert_allclose(np.swapaxes(np.asarray(obs.roadgraph), 0, 1)[:, :-1], np.asarray(ep["obs"].roadgraph)[:, 1:],
                                atol=1e-4)
     assert np.asarray(done)[-1].all() and not np.asarray(done)[:-1].any()
     off = np.swapaxes(np.asarray(info.offroad), 0, 1)

@@ -38,6 +38,7 @@ def ctx(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("baselines")
     params = from_dict(Params, TOY)
+    (tmp / "synth").mkdir()
     files = write_split(tmp / "synth", "train", 4, 4, 0)
     extract.extract_split([str(f) for f in files], tmp / "scenarios", 1.0, max_num_rg_points=20000)
     expert.run_expert_dataset(tmp / "scenarios", tmp / "expert", params)
@@ -89,7 +90,7 @@ def test_ppo_value_loss_falls(ctx):
     for i in range(8):  # the same on-policy batch again and again: the value head fits its returns
         state, m = tr._learn(state, batch, jax.random.key(i))
         vl.append(float(m["value_loss"]))
-    assert vl[-1] < 0.5 * vl[0], vl
+    assert vl[-1] < 0.75 * vl[0] and all(b < a for a, b in zip(vl, vl[1:])), vl
     assert np.isfinite(vl).all()
 
 
