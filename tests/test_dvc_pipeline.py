@@ -24,6 +24,8 @@ TOY = {
     "adapt": {"num_scenarios": 8, "buffer_transitions": 320, "iterations": 2,
               "hes": {"capacity": 16, "every": 4}},
     "evaluate": {"seeds": [0], "batch_size": 2, "worst_n": 1},
+    # One cheap baseline row: the stage, its run directory and its scoring by evaluate.
+    "baselines": {"rows": ["bc_delta"], "hidden": 8, "bc": {"steps": 4, "batch_size": 4}},
 }
 
 
@@ -60,7 +62,10 @@ def test_two_experiments_and_metrics_diff(tmp_path, repo_root):
         repo, env)
     _sh("dvc repro -q", repo, env)
     first = json.loads((repo / "metrics" / "eval_idm.json").read_text())
-    assert set(first) == {"log_expert", "constant_velocity", "bc", "dt", "pidt"}
+    assert set(first) == {"log_expert", "constant_velocity", "bc", "dt", "pidt", "bc_delta"}
+    assert (repo / "models" / "baselines" / "bc_delta" / "seed-0" / "policy").is_dir()
+    report = (repo / "reports" / "benchmark.md").read_text()
+    assert "| BC (Delta) |" in report and "LatentDriver" in report
     _sh("git add -A && git commit -qm baseline", repo, env)
     # Experiment: another stage-one learning rate. Stage two's own train section
     # (adapt.lr, ...) is unchanged, so only stage one's weights tell its persisted,
