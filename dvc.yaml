@@ -15,6 +15,7 @@ stages:
       - stages/synthesize.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
@@ -30,6 +31,7 @@ stages:
       - stages/extract.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
@@ -50,6 +52,7 @@ stages:
       - stages/rollout.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
@@ -77,6 +80,7 @@ stages:
       - stages/train_dt.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
@@ -102,8 +106,11 @@ stages:
       - models/stage_one:
           persist: true
     plots:
+      # persist: the curves of an interrupted run go on where its checkpoint
+      # does (pidt.runs.trim_live_history), not from an empty folder.
       - metrics/train_dt:
           cache: false
+          persist: true
 
   adapt:
     cmd: python stages/adapt.py
@@ -111,6 +118,7 @@ stages:
       - stages/adapt.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/adapt.py
@@ -152,6 +160,7 @@ stages:
     plots:
       - metrics/adapt:
           cache: false
+          persist: true
 
   baselines:
     cmd: python stages/baselines.py
@@ -204,6 +213,7 @@ stages:
       - stages/evaluate.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/adapt.py
