@@ -168,6 +168,7 @@ stages:
       - stages/baselines.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py

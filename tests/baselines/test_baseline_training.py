@@ -133,6 +133,13 @@ def test_interrupted_run_resumes_to_the_same_weights(ctx, monkeypatch):
     a = RUN.load_policy(tmp / "whole" / "policy", like)
     b = RUN.load_policy(tmp / "cut" / "policy", like)
     jax.tree.map(np.testing.assert_array_equal, a, b)
+    # The curve of the resumed run has each step once, with the uninterrupted run's values.
+    def curve(d):
+        rows = [r.split("\t") for r in (tmp / d / "plots" / "metrics" / "train" / "loss.tsv").read_text().splitlines()]
+        keep = [i for i, name in enumerate(rows[0]) if name != "timestamp"]
+        return [[r[i] for i in keep] for r in rows]
+
+    assert curve("live_cut") == curve("live_whole")
     # A finished run is not trained again.
     again = RUN.run_row(params, row, 0, context, tmp / "cut", tmp / "live_cut", data)
     assert again == json.loads((tmp / "cut" / "summary.json").read_text())

@@ -105,19 +105,20 @@ class BaselinePolicy:
 @dataclass(frozen=True)
 class RandomPolicy:
     """Uniform over the space: a random bin (discrete) or uniform within the
-    bounds (continuous), drawn afresh each step.  Each scenario gets its own
-    stream (the seed folded with its SDC's first logged position)."""
+    bounds (continuous), drawn afresh each step.  Its "weights" are the seed
+    (an int32 array, so that every seed runs one compiled function); each
+    scenario gets its own stream (the seed folded with its SDC's first
+    logged position)."""
 
     space: ActionSpace
-    seed: int = 0
 
-    def __call__(self, _params) -> Actor:
+    def __call__(self, seed) -> Actor:
         space = self.space
 
         def init(state):
             sdc = state.sdc_index
             salt = jax.lax.bitcast_convert_type(state.log_trajectory.x[sdc, 0], jnp.int32)
-            return jax.random.fold_in(jax.random.key(self.seed), salt)
+            return jax.random.fold_in(jax.random.key(seed), salt)
 
         def step(state, key):
             key, k = jax.random.split(key)

@@ -119,6 +119,9 @@ def run_row(params, row: Row, seed: int, ctx, run_dir: Path, live_dir: Path, dat
         state = mngr.restore(start, args=ocp.args.StandardRestore(state))
         log.info("%s: resuming at iteration %d", run_dir, start)
     n = trainer.iterations
+    x = (lambda i: trainer.env_steps(i)) if row.rl else (lambda i: trainer.steps(i))
+    if start > 0:  # the curves of iterations past the checkpoint are logged again
+        runs.trim_live_history(live_dir, x(start - 1))
     last: dict = {}
     with Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, resume=resumed and start > 0) as live:
         for i in range(start, n):
@@ -126,7 +129,7 @@ def run_row(params, row: Row, seed: int, ctx, run_dir: Path, live_dir: Path, dat
             m = {k: float(v) for k, v in jax.device_get(m).items()}
             _finite(m, row.name, seed, i)
             done = i + 1
-            live.step = trainer.env_steps(i) if row.rl else trainer.steps(i)
+            live.step = x(i)
             for k, v in m.items():
                 live.log_metric(f"train/{k}", v)
             if row.rl and (done % b.greedy_every == 0 or done == n):
@@ -233,7 +236,8 @@ def evaluation_policies(params, models: Path = MODELS) -> list:
     for name, (space, label) in RANDOM_REFERENCES.items():
         if space in spaces:
             sp = make_space(space, params.sim.dynamics, params.baselines.bins)
-            out.append((name, label, [(seed, RandomPolicy(sp, seed), None) for seed in params.evaluate.seeds]))
+            out.append((name, label, [(seed, RandomPolicy(sp), np.asarray(seed, np.int32))
+                                      for seed in params.evaluate.seeds]))
     return out
 
 
