@@ -148,9 +148,22 @@ def run_row(params, row: Row, seed: int, ctx, run_dir: Path, live_dir: Path, dat
                "env_steps": trainer.env_steps(n - 1) if row.rl else 0,
                "gradient_steps": _updates(row, p, n) if row.rl else trainer.steps(n - 1),
                "wall_s": round(time.perf_counter() - t0, 1), "resumed_from": start or None, "last": last}
+    if row.rl:
+        summary["return_quarters"] = return_quarters(live_dir)
     write_json(summary_path, summary)
     shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)  # the replay is large; the policy is kept
     return summary
+
+
+def return_quarters(live_dir: Path) -> list[float] | None:
+    """Mean training return of the first and the last quarter of a run's
+    iterations (its dvclive curve): the learning evidence the report quotes."""
+    f = Path(live_dir) / "plots" / "metrics" / "train" / "return.tsv"
+    if not f.exists():
+        return None
+    values = [float(r["return"]) for r in csv.DictReader(io.StringIO(f.read_text()), delimiter="\t")]
+    q = max(1, len(values) // 4)
+    return [round(float(np.mean(values[:q])), 2), round(float(np.mean(values[-q:])), 2)]
 
 
 def _updates(row: Row, p, n: int) -> int:

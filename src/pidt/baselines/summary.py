@@ -14,6 +14,9 @@ from pidt.baselines.rows import RANDOM_REFERENCES, selected
 # A row is "far from the paper" when an event rate is more than FAR_FACTOR
 # times the paper's and FAR_POINTS percentage points above it.
 FAR_FACTOR, FAR_POINTS = 2.0, 5.0
+# An RL row "beats" the uniform-random policy of its action space when its
+# failure rate is at least this many points lower, against IDM and playback.
+BEATS_POINTS = 10.0
 
 
 def _summaries(models: Path, row: str, seeds) -> list[dict]:
@@ -45,9 +48,9 @@ def cpu_scale_section(results: dict, params, models: Path) -> str:
         f"event rate over {FAR_FACTOR:g}x the paper's (and {FAR_POINTS:g} points above it). RL rows are also "
         "compared with the uniform-random policy of their action space (failure = off-road or collision, %).",
         "",
-        "| Row | env steps / seed | gradient steps / seed | train s / seed | failure vs IDM | failure vs playback "
-        "| random policy's failure (IDM / playback) | vs the paper |",
-        "|---|---|---|---|---|---|---|---|",
+        "| Row | env steps / seed | gradient steps / seed | train s / seed | training return, first → last "
+        "quarter | failure vs IDM | failure vs playback | random policy's failure (IDM / playback) | vs the paper |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for row in selected(params):
         if row.name not in idm:
@@ -61,7 +64,17 @@ def cpu_scale_section(results: dict, params, models: Path) -> str:
             rtxt = f"{r_idm:.1f} / {r_pb:.1f} (row {f_idm - r_idm:+.1f} / {f_pb - r_pb:+.1f})"
         else:
             rtxt = "—"
+        quarters = [x["return_quarters"] for x in s if x.get("return_quarters")]
+        qtxt = (f"{np.mean([q[0] for q in quarters]):.1f} → {np.mean([q[1] for q in quarters]):.1f}"
+                if quarters else "—")
         notes = []
+        if row.rl:
+            rises = bool(quarters) and np.mean([q[1] for q in quarters]) > np.mean([q[0] for q in quarters])
+            beats = bool(ref and ref in idm) and (f_idm <= r_idm - BEATS_POINTS and f_pb <= r_pb - BEATS_POINTS)
+            notes.append("learns (return rises, beats random)" if rises and beats else
+                         "does NOT learn at this budget: " + ", ".join(
+                             t for t, ok in (("return does not rise", rises), ("does not beat random", beats))
+                             if not ok))
         p2 = PAPER_TABLE2.get(PAPER_NAME.get(row.name, ""))
         if p2:
             for label, i, key in (("off-road", 0, "offroad"), ("collision", 1, "collision")):
@@ -71,5 +84,5 @@ def cpu_scale_section(results: dict, params, models: Path) -> str:
         if p3 and _far(f_pb, p3[0]):
             notes.append(f"far: failure vs playback {f_pb:.1f} vs paper {p3[0][0]:.2f}")
         lines.append(f"| {row.label} | {mean('env_steps'):.0f} | {mean('gradient_steps'):.0f} | {mean('wall_s'):.0f} "
-                     f"| {f_idm:.1f} | {f_pb:.1f} | {rtxt} | {'; '.join(notes) or 'within the margin'} |")
+                     f"| {qtxt} | {f_idm:.1f} | {f_pb:.1f} | {rtxt} | {'; '.join(notes) or 'within the margin of the paper'} |")
     return "\n".join(lines)
