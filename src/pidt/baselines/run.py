@@ -35,6 +35,7 @@ import jax
 import numpy as np
 
 from pidt import runs
+from pidt.errors import PidtError
 from pidt.baselines.rows import ROWS, Row, selected
 from pidt.io import atomic_write, write_json
 
@@ -50,7 +51,7 @@ CURVES = (("train/return", "return"), ("train/failure", "failure"), ("greedy/ret
           ("greedy/failure", "greedy_failure"), ("greedy/offroad", "greedy_offroad"), ("train/loss", "loss"))
 
 
-class NonFiniteBaselineLoss(FloatingPointError):
+class NonFiniteBaselineLoss(PidtError, FloatingPointError):
     """A baseline's loss became NaN or inf (the message names row, seed and iteration)."""
 
 
