@@ -66,6 +66,14 @@ def test_two_experiments_and_metrics_diff(tmp_path, repo_root):
     assert (repo / "models" / "baselines" / "bc_delta" / "seed-0" / "policy").is_dir()
     report = (repo / "reports" / "benchmark.md").read_text()
     assert "| BC (Delta) |" in report and "LatentDriver" in report
+    # Transfer evaluation of the same models on other tf.Example files (here the
+    # validation files themselves): its own report and metrics, the same numbers,
+    # and the pipeline's outputs untouched.
+    _sh("python stages/evaluate.py --womd 'data/synth/validation/*.tfrecord' --out transfer", repo, env)
+    assert json.loads((repo / "metrics" / "transfer" / "eval_idm.json").read_text()) == first
+    assert (repo / "reports" / "benchmark.md").read_text() == report
+    assert "Scenarios from data/synth/validation/*.tfrecord." in (repo / "transfer" / "benchmark.md").read_text()
+    shutil.rmtree(repo / "metrics" / "transfer"), shutil.rmtree(repo / "transfer")
     _sh("git add -A && git commit -qm baseline", repo, env)
     # Experiment: another stage-one learning rate. Stage two's own train section
     # (adapt.lr, ...) is unchanged, so only stage one's weights tell its persisted,

@@ -75,6 +75,21 @@ def rounds(params) -> list[tuple[int, int]]:
     return [(s, min(s + b, n)) for s in range(0, n, b)]
 
 
+def phnn_supervised_where_executed(batch: dict) -> dict:
+    """The PHNN is fed the DT's prediction of the label (`target`) and
+    supervised with the motion that followed the executed `action`. Where the
+    two differ (the noisy copies of rollout.noise, expert-labelled
+    exploration) that pair would teach it to undo the label's correction, and
+    the refined action would steer back onto the drift (measured: 100 %
+    off-road, docs/stage_two.md), so those steps leave its loss (future_mask
+    false); the action loss keeps them."""
+    same = np.all(np.abs(batch["target"] - batch["action"]) <= LABEL_TOLERANCE, -1)
+    return {**batch, "future_mask": batch["future_mask"] & same[..., None]}
+
+
+LABEL_TOLERANCE = np.array([1e-3, 1e-4], np.float32)  # (m/s^2, 1/m): a label equal to the executed action
+
+
 def explores(params, first_scenario: int) -> bool:
     return params.adapt.oirl and first_scenario >= params.adapt.num_scenarios // 2
 
@@ -160,7 +175,8 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     from pidt.data import EpisodeSource
     from pidt.scenario_store import read_scenario_dir
     from pidt.models.build import build_model
-    from pidt.train import fit, restore_model
+    from pidt.monitor import maybe_monitor
+    from pidt.train import fit, restore_model, step_action_loss
 
     a = params.adapt
     p = stage_two_params(params, seed)
@@ -203,22 +219,28 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
         net = build_model(p)
         net.dt = stage_one.dt
     init_net = net
-    builder, _ = closed_loop.dt_policy(net, p, target_return=a.explore_target_return)
+    builder, _ = closed_loop.dt_policy(net, p, target_return=closed_loop.resolve_target_return(
+        a.explore_target_return, Path(expert_dir) / "manifest.json"))
+    monitor = maybe_monitor(p)
     context, horizon = p.model.context, p.model.phnn.horizon
     shuffle = ShuffleObstacleOrder()
 
-    def windows(keys, rng=None):
-        items = [make_window(store.get(int(u), info[int(u)]), int(e), context, horizon) for u, e in keys]
+    def windows(keys, rng=None, whole=False):
+        """Windows of `context` steps ending at each key's step; whole: each key's whole episode
+        (train.sequence episode; HES keys then select the episodes holding their windows)."""
+        if whole:
+            items = [make_window(store.get(int(u), info[int(u)]), steps - 1, steps, horizon) for u, _ in keys]
+        else:
+            items = [make_window(store.get(int(u), info[int(u)]), int(e), context, horizon) for u, e in keys]
         if rng is not None:
             items = [shuffle.random_map(w, rng) for w in items]
-        return to_window({k: np.stack([w[k] for w in items]) for k in items[0]})
+        return to_window(phnn_supervised_where_executed({k: np.stack([w[k] for w in items]) for k in items[0]}))
 
     @jax.jit
     def step_losses(weights, win):
         m = nnx.merge(builder.graphdef, weights)
         pred = m.dt(win.obs, win.rtg, win.action, win.timestep, win.mask)
-        bounds = m.dt.cfg.action_bounds
-        return (((pred - jnp.clip(win.action, -bounds, bounds)) / bounds) ** 2).mean(-1)
+        return step_action_loss(pred, win.target, m.dt.cfg, win.obs.sdc[..., -1, 3], p.train.action_loss)
 
     def refresh_priorities(weights, rng):
         pool = traj.sample_windows(rng, min(4 * a.hes.capacity, len(traj.uids) * steps), steps)
@@ -243,7 +265,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
             keys, n_hes = batch_keys(rng, traj, single, overall, a.hes, p.train.batch_size, steps)
             drawn["windows"] += len(keys)
             drawn["hes"] += n_hes
-            return windows(keys, rng)
+            return windows(keys, rng, whole=p.train.sequence == "episode")
 
         return get_batch
 
@@ -270,7 +292,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 parsed = [scenarios[sid] for sid in batch_ids]
                 padded = parsed + [parsed[-1]] * (size - len(parsed))
                 out = expert.expert_episodes(stack_scenarios([x.scenario for x in padded]), p, builder, weights,
-                                             others="playback")
+                                             others="playback", policy_labels=a.explore_labels)
                 for x, ep in zip(parsed, episodes.split_batch(out, len(parsed))):
                     uid = st.next_uid
                     st.next_uid += 1
@@ -305,6 +327,12 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 st.train_step += a.iterations
                 round_log.update({f"train/{k}": v for k, v in result.metrics.items()})
                 round_log["train/hes_share"] = drawn["hes"] / max(drawn["windows"], 1)
+                every = p.train.monitor_every
+                last = r == len(rounds(params)) - 1
+                if monitor is not None and (last or st.train_step // every > (st.train_step - a.iterations) // every):
+                    round_log.update({f"monitor/{k}": v for k, v in monitor(net).items()})
+            # x axis of every curve: stage two's training step at the end of the round
+            live.step = st.train_step
             round_log["buffers/d_traj_episodes"] = len(traj.uids)
             round_log["buffers/hes_single"] = len(single)
             for k, v in round_log.items():

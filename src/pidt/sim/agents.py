@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from pidt.sim import geometry
+from pidt.sim.geometry import wrap_angle
 from pidt.sim.dynamics import DT, BicycleModel, Kinematics, kinematics_at
 from pidt.sim.state import SimState
 
@@ -88,6 +89,71 @@ def expert_output(state: SimState, dynamics=BicycleModel(), controlled=None) -> 
 
 def expert_actor(dynamics=BicycleModel(), controlled_fn=sdc_mask) -> Actor:
     return stateless(lambda s: expert_output(s, dynamics, controlled_fn(s)))
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingParams:
+    """Gains of the tracking expert (`tracking_action`).
+
+    Lateral: aim at the logged path a lookahead distance
+    L = max(min_lookahead_m, v * lookahead_s) ahead, i.e. turn the log's next
+    heading by -atan(e_y / L).  Longitudinal: aim at the log's next speed
+    minus e_x / time_constant_s, so an along-track offset e_x decays with
+    that time constant."""
+
+    lookahead_s: float = 1.5
+    min_lookahead_m: float = 3.0
+    time_constant_s: float = 2.0
+
+
+def tracking_action(now: Kinematics, ref: Kinematics, ref_next: Kinematics,
+                    dynamics: BicycleModel = BicycleModel(), p: TrackingParams = TrackingParams(),
+                    offset=None):
+    """A corrective bicycle action [..., 2] (unclipped) and valid [...]: from
+    the state `now` back toward the logged path, for objects whose logged
+    state at t is `ref` and at t+1 `ref_next`.
+
+    It is the paper's inverse kinematics (the bicycle inverse from `now` to
+    the log's next state) toward a corrected next state: the log's next
+    heading turned by -atan2(e_y, L) and its next speed lowered by
+    e_x / time_constant_s, with (e_x, e_y) the offset from the log at t in
+    the log's frame.  On the log (zero offset) it is exactly the log-inverse
+    expert's action; off it, it returns to the log instead of running
+    parallel to it (the labels DART-style recovery data need).
+
+    offset [..., 2] (lateral m, speed m/s), optional: track the log shifted
+    that far to its left and driven that much faster instead (the perturbed
+    target of noisy data collection, pidt.expert)."""
+    c, s = jnp.cos(ref.yaw), jnp.sin(ref.yaw)
+    dx, dy = now.x - ref.x, now.y - ref.y
+    e_x, e_y = c * dx + s * dy, -s * dx + c * dy
+    dv = 0.0
+    if offset is not None:
+        e_y, dv = e_y - offset[..., 0], offset[..., 1]
+    look = jnp.maximum(p.min_lookahead_m, now.speed * p.lookahead_s)
+    turn = -jnp.arctan2(e_y, look)
+    v_target = jnp.maximum(ref_next.speed + dv - e_x / p.time_constant_s, 0.0)
+    heading = jnp.arctan2(ref_next.vel_y, ref_next.vel_x) + turn
+    target = ref_next.replace(yaw=wrap_angle(ref_next.yaw + turn),
+                              vel_x=v_target * jnp.cos(heading), vel_y=v_target * jnp.sin(heading))
+    return dynamics.inverse_raw(now, target)
+
+
+def tracking_output(state: SimState, dynamics=BicycleModel(), p: TrackingParams = TrackingParams(),
+                    controlled=None, offset=None) -> AgentOutput:
+    """The tracking expert at the current sim state; `offset` [O, 2] (or
+    None) perturbs the path it tracks (tracking_action)."""
+    controlled = sdc_mask(state) if controlled is None else controlled
+    t = state.timestep
+    ref = kinematics_at(state.log_trajectory, t)
+    ref_next = kinematics_at(state.log_trajectory, jnp.minimum(t + 1, state.num_steps - 1))
+    action, valid = tracking_action(state.current, ref, ref_next, dynamics, p, offset)
+    return dynamics_output(state, dynamics, dynamics.clip(action), valid, controlled)
+
+
+def tracking_actor(dynamics=BicycleModel(), p: TrackingParams = TrackingParams(),
+                   controlled_fn=sdc_mask) -> Actor:
+    return stateless(lambda s: tracking_output(s, dynamics, p, controlled_fn(s)))
 
 
 def log_playback_actor() -> Actor:
