@@ -13,7 +13,7 @@ TOY = {
     "obs": {"history": 3, "num_objects": 3, "num_polylines": 4, "points_per_polyline": 5,
             "roadgraph_candidates": 200},
     "sim": {"rollout_steps": 16},
-    "rollout": {"batch_size": 4},
+    "rollout": {"batch_size": 4, "expert": "tracking", "noise": {"copies": 1}},
     "model": {"tiny": {"width": 16, "blocks": 1, "heads": 2, "point_width": 8}},
     "evaluate": {"seeds": [0]},
     "baselines": {
@@ -24,8 +24,9 @@ TOY = {
         "dqfd": {"batch_size": 16, "updates_per_iteration": 1, "pretrain_updates": 0, "target_every": 10_000,
                  "replay_capacity": 256, "n_step": 3, "lr": 0.001},
         "ppo": {"minibatch_size": 32, "epochs": 1, "lr": 0.001},
+        # Critic targets that barely move (Polyak step and temperature near 0): a regression to watch.
         "sac": {"batch_size": 16, "updates_per_iteration": 1, "replay_capacity": 256, "bc_batch_size": 16,
-                "lr": 0.001},
+                "lr": 0.001, "tau": 0.0001, "init_temperature": 0.001, "alpha_lr": 1e-6},
     },
 }
 
@@ -41,7 +42,8 @@ def ctx(tmp_path_factory):
     (tmp / "synth").mkdir()
     files = write_split(tmp / "synth", "train", 4, 4, 0)
     extract.extract_split([str(f) for f in files], tmp / "scenarios", 1.0, max_num_rg_points=20000)
-    expert.run_expert_dataset(tmp / "scenarios", tmp / "expert", params)
+    manifest = expert.run_expert_dataset(tmp / "scenarios", tmp / "expert", params)
+    (tmp / "expert" / "manifest.json").write_text(json.dumps(manifest))  # as stages/rollout.py writes it
     return params, Context(params, tmp / "scenarios", tmp / "expert"), tmp
 
 
@@ -59,6 +61,13 @@ def _losses(learn, state, n, key_name):
         state, m = learn(state, i)
         out.append(float(jax.device_get(m)[key_name]))
     return out
+
+
+def test_expert_data_is_the_noise_free_episodes(ctx):
+    params, context, tmp = ctx
+    manifest = json.loads((tmp / "expert" / "manifest.json").read_text())
+    assert manifest["noise_copy"].count(0) == 4 and len(manifest["noise_copy"]) == 8
+    assert context.expert.num_episodes == 4
 
 
 def test_bc_loss_falls(ctx):

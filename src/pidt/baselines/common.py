@@ -132,17 +132,30 @@ def realised_delta(sdc_xy, sdc_yaw, sdc_valid):
 
 
 def load_expert(expert_dir: Path) -> ExpertData:
-    """Reads data/expert (stage rollout) into one packed, device-resident batch."""
+    """Reads data/expert (stage rollout) into one packed, device-resident batch.
+
+    Only the noise-free expert episodes (manifest "noise_copy" 0): the
+    rollout stage's DART-style noisy copies (rollout.noise) execute perturbed
+    actions, so their transitions, realised motion and future positions are
+    not the expert's; the paper's baselines learn from the expert's own
+    demonstrations."""
+    import json
+
     from pidt import episodes
 
-    paths = sorted(Path(expert_dir).glob("*.array_record"))
+    expert_dir = Path(expert_dir)
+    paths = sorted(expert_dir.glob("*.array_record"))
     if not paths:
         raise SystemExit(f"baselines: {expert_dir}: no episode shards (run stages/rollout.py first)")
+    manifest = expert_dir / "manifest.json"
+    copies = json.loads(manifest.read_text()).get("noise_copy") if manifest.exists() else None
     fields = Observation.__dataclass_fields__
     pack = jax.jit(pack_obs)
     delta = jax.jit(realised_delta)
     parts = []
-    for ep, _ in episodes.iter_episodes(paths):
+    for i, (ep, _) in enumerate(episodes.iter_episodes(paths)):
+        if copies is not None and i < len(copies) and copies[i] != 0:
+            continue
         obs = pack(Observation(**{f: ep[f"obs.{f}"] for f in fields}))
         d, dv = delta(ep["sdc_xy"], ep["sdc_yaw"], ep["sdc_valid"])
         parts.append(ExpertData(obs=jax.tree.map(np.asarray, obs), action=ep["action"],

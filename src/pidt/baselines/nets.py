@@ -27,8 +27,11 @@ from pidt.obs_types import ObsConfig, Observation
 
 class EncoderHead(nnx.Module):
     def __init__(self, width: int, point_width: int, hidden: int, out_dim: int,
-                 obs_cfg: ObsConfig = ObsConfig(), *, rngs: nnx.Rngs):
-        self.encoder = SceneEncoder(width, point_width, obs_cfg, rngs=rngs)
+                 obs_cfg: ObsConfig = ObsConfig(), *, position_encoding: str = "linear",
+                 position_scale: float = 50.0, rngs: nnx.Rngs):
+        # The DT's position encoding of the observation (model.position_encoding / _scale).
+        self.encoder = SceneEncoder(width, point_width, obs_cfg, position_encoding=position_encoding,
+                                    position_scale=position_scale, rngs=rngs)
         self.head = MLP(width, hidden, out_dim, rngs=rngs)
 
     def features(self, obs: Observation):

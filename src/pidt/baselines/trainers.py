@@ -103,7 +103,8 @@ def _jit(owner, name: str, fn, **kw):
 def encoder_head(params, out_dim: int, seed: int) -> EncoderHead:
     s = params.model.shape
     return EncoderHead(s.width, s.point_width, params.baselines.hidden, out_dim, obs_config(params.obs),
-                       rngs=nnx.Rngs(seed))
+                       position_encoding=params.model.position_encoding,
+                       position_scale=params.model.position_scale, rngs=nnx.Rngs(seed))
 
 
 def policy_out_dim(row: Row, params) -> int:
