@@ -187,9 +187,13 @@ stages:
       - src/pidt/io.py
       - src/pidt/datatypes.py
       - src/pidt/episodes.py
+      - src/pidt/closed_loop.py
+      - src/pidt/evaluate.py
       - src/pidt/expert.py
+      - src/pidt/monitor.py
       - src/pidt/obs.py
       - src/pidt/obs_types.py
+      - src/pidt/policy.py
       - src/pidt/records.py
       - src/pidt/rewards.py
       - src/pidt/runs.py
@@ -209,6 +213,8 @@ stages:
       - reward
       - obs
       - model.size
+      - model.position_encoding
+      - model.position_scale
       - model.tiny
       - model.small
       - model.large
@@ -238,6 +244,7 @@ stages:
       - src/pidt/episodes.py
       - src/pidt/evaluate.py
       - src/pidt/expert.py
+      - src/pidt/extract.py
       - src/pidt/obs.py
       - src/pidt/obs_types.py
       - src/pidt/pipeline_eval.py

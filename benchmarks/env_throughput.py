@@ -17,6 +17,7 @@ import argparse
 import json
 import os
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -31,9 +32,10 @@ def main():
     ap.add_argument("--others", default="playback", choices=["playback", "idm"])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--max-scenarios", type=int, default=128)
+    ap.add_argument("--params", default="params.yaml", help="obs / reward / sim settings (default: params.yaml)")
     args = ap.parse_args()
 
-    from pidt.config import Params
+    from pidt.config import Params, load_params
     from pidt.env import make_env, make_space
     from pidt.womd import stack_scenarios
 
@@ -45,7 +47,8 @@ def main():
         parsed = list(read_scenario_dir(args.scenarios))
     parsed = parsed[:args.max_scenarios]
     scen = stack_scenarios([p.scenario for p in parsed])
-    params = Params()
+    # The pipeline's observation, reward and dynamics settings (params.yaml), else the defaults.
+    params = load_params(args.params) if Path(args.params).exists() else Params()
     space = make_space("bicycle", params.sim.dynamics)
     env = make_env(params, space, args.others, scen.roadgraph_points)
     pool = env.init_pool(scen)
