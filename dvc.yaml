@@ -245,6 +245,7 @@ stages:
       - src/pidt/evaluate.py
       - src/pidt/expert.py
       - src/pidt/extract.py
+      - src/pidt/fieldmetrics
       - src/pidt/obs.py
       - src/pidt/obs_types.py
       - src/pidt/pipeline_eval.py
