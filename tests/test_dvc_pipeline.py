@@ -24,6 +24,8 @@ TOY = {
     "adapt": {"num_scenarios": 8, "buffer_transitions": 320, "iterations": 2,
               "hes": {"capacity": 16, "every": 4}},
     "evaluate": {"seeds": [0], "batch_size": 2, "worst_n": 1},
+    # One cheap baseline row: the stage, its run directory and its scoring by evaluate.
+    "baselines": {"rows": ["bc_delta"], "hidden": 8, "bc": {"steps": 4, "batch_size": 4}},
 }
 
 
@@ -60,11 +62,13 @@ def test_two_experiments_and_metrics_diff(tmp_path, repo_root):
         repo, env)
     _sh("dvc repro -q", repo, env)
     first = json.loads((repo / "metrics" / "eval_idm.json").read_text())
-    assert set(first) == {"log_expert", "constant_velocity", "bc", "dt", "pidt"}
+    assert set(first) == {"log_expert", "constant_velocity", "bc", "dt", "pidt", "bc_delta"}
+    assert (repo / "models" / "baselines" / "bc_delta" / "seed-0" / "policy").is_dir()
+    report = (repo / "reports" / "benchmark.md").read_text()
+    assert "| BC (Delta) |" in report and "LatentDriver" in report
     # Transfer evaluation of the same models on other tf.Example files (here the
     # validation files themselves): its own report and metrics, the same numbers,
     # and the pipeline's outputs untouched.
-    report = (repo / "reports" / "benchmark.md").read_text()
     _sh("python stages/evaluate.py --womd 'data/synth/validation/*.tfrecord' --out transfer", repo, env)
     assert json.loads((repo / "metrics" / "transfer" / "eval_idm.json").read_text()) == first
     assert (repo / "reports" / "benchmark.md").read_text() == report

@@ -43,6 +43,10 @@ def policies(params, models: Path):
     if params.adapt.phnn and not params.policy.refine:
         label += " (PHNN trained, actions not refined: policy.refine false)"
     out.append(("pidt", label, seeds))
+    if params.baselines.rows:  # the other rows of Tables II-III and their random references
+        from pidt.baselines.run import evaluation_policies
+
+        out.extend(evaluation_policies(params, models / "baselines"))
     return out
 
 
@@ -104,8 +108,13 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
         (tmp / "per_scenario.csv").write_text(buf.getvalue())
         note = (f"Scenarios from {source}." if source else
                 f"Scenarios from {scenario_dir} (data.womd.validation = {params.data.womd.validation}).")
+        extra = ""
+        if params.baselines.rows and any(r in labels for r in params.baselines.rows):
+            from pidt.baselines.summary import cpu_scale_section
+
+            extra = cpu_scale_section(results, params, models / "baselines")
         text = report.render(results, labels, params.adapt, len(parsed), params.evaluate.seeds, note,
-                             sim.rollout_steps)
+                             sim.rollout_steps, extra)
         text += report.render_field_metrics(results, labels, scenario_info["route_paths"], len(parsed))
         text += report.render_by_intention(results, labels, params.adapt)
         (tmp / "benchmark.md").write_text(text)
