@@ -75,6 +75,9 @@ def rounds(params) -> list[tuple[int, int]]:
     return [(s, min(s + b, n)) for s in range(0, n, b)]
 
 
+LABEL_TOLERANCE = np.array([1e-3, 1e-4], np.float32)  # (m/s^2, 1/m): a label equal to the executed action
+
+
 def phnn_supervised_where_executed(batch: dict) -> dict:
     """The PHNN is fed the DT's prediction of the label (`target`) and
     supervised with the motion that followed the executed `action`. Where the
@@ -85,9 +88,6 @@ def phnn_supervised_where_executed(batch: dict) -> dict:
     false); the action loss keeps them."""
     same = np.all(np.abs(batch["target"] - batch["action"]) <= LABEL_TOLERANCE, -1)
     return {**batch, "future_mask": batch["future_mask"] & same[..., None]}
-
-
-LABEL_TOLERANCE = np.array([1e-3, 1e-4], np.float32)  # (m/s^2, 1/m): a label equal to the executed action
 
 
 def explores(params, first_scenario: int) -> bool:
