@@ -30,6 +30,7 @@ def _all_subclasses(cls):
 
 
 def _one_of_each_error():
+    from pidt.baselines.run import NonFiniteBaselineLoss
     from pidt.config import ConfigError
     from pidt.records import RecordLayoutError, ShardError
     from pidt.train import CheckpointError, NonFiniteLossError
@@ -41,7 +42,8 @@ def _one_of_each_error():
             ShardError("s.array_record: record 1: chunk data hash mismatch"),
             NonFiniteLossError("non-finite loss nan at step 3"),
             CheckpointError("ckpt/4: cannot restore the checkpoint"),
-            ConfigError("reward.overlpa: unknown key")]
+            ConfigError("reward.overlpa: unknown key"),
+            NonFiniteBaselineLoss("baselines dqn_idm seed 0: non-finite loss nan at iteration 7")]
 
 
 def test_every_pidt_error_survives_pickling():
