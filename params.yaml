@@ -49,6 +49,8 @@ obs:                       # the policy's observation (docs/observation.md)
   points_per_polyline: 10
   roadgraph_candidates: 2000  # per-scenario preselection near the SDC's path
   roadgraph_stride: 4      # every 4th point (2 m): the 300 nearest reach ~40 m, not ~10 m (docs/model.md)
+  route_points: 10         # the logged SDC path ahead (route conditioning); 0 = the paper's observation
+  route_spacing_m: 4.0     # m between route points along the path (10 x 4 m = 40 m ahead)
 
 rollout:                   # expert rollouts (stage rollout)
   dynamics: bicycle        # bicycle | delta
@@ -83,7 +85,7 @@ model:                     # Decision Transformer + PHNN (docs/model.md)
     heads: 4
     mlp_ratio: 4
     dropout: 0.1
-    point_width: 32        # per-point roadgraph MLP width
+    point_width: 16        # per-point roadgraph MLP width (16: the encoder at a third of the cost, docs/model.md)
   small:                   # paper: 384 / 10 / 16, 22.8 M parameters
     width: 384
     blocks: 10

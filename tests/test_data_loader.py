@@ -17,6 +17,7 @@ def _episode(k):
         "roadgraph": rng.normal(size=(S, 2, 3, 24)), "roadgraph_mask": np.ones((S, 2, 3), bool),
         "lights": rng.normal(size=(S, 2, 11)), "lights_mask": np.ones((S, 2), bool),
         "goal": rng.normal(size=(S, 2)),
+        "route": rng.normal(size=(S, 4, 2)), "route_mask": rng.random((S, 4)) > 0.2,
     }
     ep = {f"obs.{f}": v.astype(np.float32) if v.dtype == np.float64 else v for f, v in obs.items()}
     ep.update(action=rng.normal(size=(S, 2)).astype(np.float32), action_valid=np.ones(S, bool),

@@ -96,3 +96,42 @@ def test_roadgraph_stride_reaches_further(official_scenario):
         xy = np.asarray(o.roadgraph[..., :2])[np.asarray(o.roadgraph_mask)]
         reach[stride] = np.abs(xy).max()
     assert reach[4] > 1.6 * reach[1]
+
+
+ROUTE = ObsConfig(num_objects=3, num_polylines=4, points_per_polyline=5, route_points=25, route_spacing_m=4.0)
+
+
+def _route(state):
+    return jax.jit(lambda s: O.observe(s, O.prepare(s, ROUTE, 400), ROUTE))(state)
+
+
+def test_route_follows_the_logged_path_ahead_and_ends_with_it():
+    # Logged SDC: x = 0 .. 90 m at 10 m/s; at t = 10 it is at x = 10, 80 m from the end.
+    o = _route(_state([(0, 0, 10, 4.5, 2)]))
+    mask = np.asarray(o.route_mask)
+    assert mask[:20].all() and not mask[20:].any()  # 4 m steps up to the log's end at 80 m
+    np.testing.assert_allclose(o.route[:20, 0], 4.0 * np.arange(1, 21), atol=1e-3)
+    np.testing.assert_allclose(o.route[:20, 1], 0.0, atol=1e-4)
+    assert not np.asarray(o.route[20:]).any()  # masked points are zeros
+
+
+def test_route_leads_back_from_a_drifted_sdc_and_turns_with_the_log():
+    s = _state([(0, 0, 10, 4.5, 2)])
+    t, steps = int(s.timestep), np.arange(s.log_trajectory.x.shape[-1])
+    # The log turns left at x = 40 (step 40) and drives on along +y; the
+    # simulated SDC at t (x = 10) is 2 m to the right of where the log was.
+    lx = np.where(steps <= 40, steps * 1.0, 40.0)
+    ly = np.where(steps <= 40, 0.0, steps - 40.0)
+    log = s.log_trajectory
+    s = s.replace(log_trajectory=log.replace(x=log.x.at[0].set(lx), y=log.y.at[0].set(ly)),
+                  sim_trajectory=s.sim_trajectory.replace(y=s.sim_trajectory.y.at[0, t].set(-2.0)))
+    o = _route(s)
+    r = np.asarray(o.route)
+    np.testing.assert_allclose(r[:7], np.stack([4.0 * np.arange(1, 8), np.full(7, 2.0)], -1), atol=1e-3)
+    # Past the corner (30 m along the path from the SDC): x stays 30, y grows.
+    np.testing.assert_allclose(r[7:10], [[30, 2 + 2], [30, 2 + 6], [30, 2 + 10]], atol=1e-3)
+
+
+def test_a_standing_sdc_has_no_route():
+    o = _route(_state([(0, 0, 0.0, 4.5, 2), (20, 0, 10, 4, 2)]))
+    assert not bool(o.route_mask.any()) and not np.asarray(o.route).any()

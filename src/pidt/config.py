@@ -212,6 +212,12 @@ class Obs(Section):
     # so 300 nearest points of the full roadgraph reach ~10 m; 4 reaches ~40 m).
     # The paper says "300 closest roadgraph elements" and is silent on sampling.
     roadgraph_stride: int = param(1, min=1)
+    # Route conditioning: this many points of the logged SDC path ahead of the
+    # SDC (from the path point nearest to it, every route_spacing_m along the
+    # path), the navigation route a driver follows; geometry only, no timing.
+    # The paper is silent on any route input; 0 = none (docs/observation.md).
+    route_points: int = param(10, min=0, max=64)
+    route_spacing_m: float = param(4.0, gt=0.0)
 
 
 @dataclass(frozen=True)
@@ -286,11 +292,13 @@ class ModelShape(Section):
 
 @dataclass(frozen=True)
 class TinyModel(ModelShape):
-    # CPU default: trains in minutes on 2 cores.
+    # CPU default: trains in minutes on 2 cores.  point_width 16: the
+    # roadgraph MLP at about a third of 32's cost, equal in closed loop on the
+    # dev split (docs/model.md, lever r3).
     width: int = param(64, min=8)
     blocks: int = param(2, min=1)
     heads: int = param(4, min=1)
-    point_width: int = param(32, min=1)
+    point_width: int = param(16, min=1)
 
 
 @dataclass(frozen=True)

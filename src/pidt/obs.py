@@ -3,7 +3,8 @@
 Two pure functions, both for one scenario (vmap for batches):
 
 - `prepare(state, cfg)` once per scenario: the goal (the logged SDC's last
-  valid position) and the roadgraph points that can ever matter — the
+  valid position), the logged SDC path with its arc length (the route), and
+  the roadgraph points that can ever matter — the
   `roadgraph_candidates` points nearest to the SDC's logged path — so the
   per-step search looks at ~2000 points instead of 20000.
 - `observe(state, ctx, cfg)` at `state.timestep`: everything in the SDC frame
@@ -16,6 +17,12 @@ order (WOMD stores each polyline's points consecutively, in driving order),
 cut into P runs of K consecutive points.  A run follows one polyline except
 where it straddles a polyline end; the per-point features carry the
 direction, so the polyline encoder still sees where a run turns.
+
+Route: the logged SDC path (invalid steps filled with the last valid
+position, so they add no length) is the navigation route.  At t the route is
+the R points at arc lengths s* + spacing * (1..R), s* the arc length of the
+path point nearest the SDC: where the route goes, not when (no timing), and
+from wherever the SDC has drifted to.  Points past the path's end are masked.
 """
 
 from __future__ import annotations
@@ -34,6 +41,9 @@ PATH_STRIDE = 1  # every logged SDC position counts for the candidate preselecti
 @struct.dataclass
 class ObsContext:
     goal_xy: jnp.ndarray  # [2] world frame
+    path_xy: jnp.ndarray  # [T, 2] logged SDC path, invalid steps filled (world frame)
+    path_s: jnp.ndarray  # [T] arc length along path_xy (m), nondecreasing
+    path_valid: jnp.ndarray  # [T] bool: steps logged valid (candidates for the nearest point)
     rg_xy: jnp.ndarray  # [M, 2]
     rg_dir: jnp.ndarray  # [M, 2]
     rg_type: jnp.ndarray  # [M] int32
@@ -45,7 +55,8 @@ def obs_config(params_obs) -> ObsConfig:
     return ObsConfig(history=params_obs.history, num_objects=params_obs.num_objects,
                      num_polylines=params_obs.num_polylines,
                      points_per_polyline=params_obs.points_per_polyline,
-                     roadgraph_stride=params_obs.roadgraph_stride)
+                     roadgraph_stride=params_obs.roadgraph_stride,
+                     route_points=params_obs.route_points, route_spacing_m=params_obs.route_spacing_m)
 
 
 def prepare(state: SimState, cfg: ObsConfig = ObsConfig(), num_candidates: int = 2000) -> ObsContext:
@@ -54,6 +65,7 @@ def prepare(state: SimState, cfg: ObsConfig = ObsConfig(), num_candidates: int =
     steps = jnp.arange(lx.shape[-1])
     last = jnp.max(jnp.where(lv, steps, 0))
     goal = jnp.stack([lx[last], ly[last]])
+    path_xy, path_s = _filled_path(lx, ly, lv)
 
     rg = state.roadgraph_points
     px, py, pv = lx[::PATH_STRIDE], ly[::PATH_STRIDE], lv[::PATH_STRIDE]
@@ -64,12 +76,37 @@ def prepare(state: SimState, cfg: ObsConfig = ObsConfig(), num_candidates: int =
     _, idx = jax.lax.top_k(-d2, m)
     idx = jnp.sort(idx)  # back to roadgraph (polyline) order
     return ObsContext(
-        goal_xy=goal,
+        goal_xy=goal, path_xy=path_xy, path_s=path_s, path_valid=lv,
         rg_xy=jnp.stack([rg.x[idx], rg.y[idx]], -1),
         rg_dir=jnp.stack([rg.dir_x[idx], rg.dir_y[idx]], -1),
         rg_type=rg.types[idx],
         rg_valid=rg.valid[idx] & jnp.isfinite(d2[idx]),
     )
+
+
+def _filled_path(x, y, valid):
+    """[T] logged positions -> ([T, 2] with each invalid step holding the last
+    valid position before it (the first valid one before any), [T] arc length)."""
+    steps = jnp.arange(x.shape[-1])
+    first = jnp.argmax(valid)
+    src = jax.lax.cummax(jnp.where(valid, steps, first))
+    xy = jnp.stack([x[src], y[src]], -1)
+    seg = jnp.sqrt(jnp.sum(jnp.square(xy[1:] - xy[:-1]), -1))
+    return xy, jnp.concatenate([jnp.zeros((1,), seg.dtype), jnp.cumsum(seg)])
+
+
+def route_points(ctx: ObsContext, ox, oy, count: int, spacing: float):
+    """World-frame route ahead of (ox, oy): [R, 2] points, [R] mask (module docstring)."""
+    xy, s = ctx.path_xy, ctx.path_s
+    d2 = jnp.where(ctx.path_valid, (xy[:, 0] - ox) ** 2 + (xy[:, 1] - oy) ** 2, jnp.inf)
+    s0 = s[jnp.argmin(d2)]
+    target = s0 + spacing * (1 + jnp.arange(count, dtype=s.dtype))  # [R]
+    # Segment index by comparison (cheaper than searchsorted on XLA:CPU for T = 91).
+    i = jnp.clip(jnp.sum(s[None, :] <= target[:, None], axis=1) - 1, 0, s.shape[0] - 2)
+    s_lo, s_hi = s[i], s[i + 1]
+    frac = jnp.clip((target - s_lo) / jnp.maximum(s_hi - s_lo, 1e-6), 0.0, 1.0)
+    pts = xy[i] + frac[:, None] * (xy[i + 1] - xy[i])
+    return pts, target <= s[-1]
 
 
 def polyline_stride_mask(ids, stride: int):
@@ -160,10 +197,14 @@ def observe(state: SimState, ctx: ObsContext, cfg: ObsConfig = ObsConfig()) -> O
     lfeats, lmask = _fit_rows(lfeats, lmask, cfg.num_lights)
 
     gx, gy = _to_frame(ctx.goal_xy[0], ctx.goal_xy[1], ox, oy, c, s)
+    route_w, route_mask = route_points(ctx, ox, oy, cfg.route_points, cfg.route_spacing_m)
+    route = jnp.stack(_to_frame(route_w[:, 0], route_w[:, 1], ox, oy, c, s), -1)
+    route = jnp.where(route_mask[:, None], route, 0.0)
     return Observation(
         sdc=sdc_feats[0], sdc_mask=sdc_mask[0], objects=obj_feats, objects_mask=obj_mask,
         roadgraph=rfeats, roadgraph_mask=rmask, lights=lfeats, lights_mask=lmask,
         goal=jnp.stack([gx, gy]).astype(jnp.float32),
+        route=route.astype(jnp.float32), route_mask=route_mask,
     )
 
 

@@ -19,10 +19,15 @@ polylines of K=10 points = the paper's 300 roadgraph elements, L=16 lights):
   lights           [L, 11]         x, y, one-hot state (codes 0..8)
   lights_mask      [L]
   goal             [2]             logged final SDC position, x, y
+  route            [R, 2]          the logged SDC path ahead, x, y every
+                                   `route_spacing_m` along it (R = route_points;
+                                   0 = the paper's observation, no route)
+  route_mask       [R]             false past the logged path's end
 
 Flattened with one mask value per step/point/light this is
-10*7 + 15*10*7 + 300*25 + 16*12 + 2 = 8814 numbers per step, against the
-paper's 8892 (whose breakdown the paper does not give).
+10*7 + 15*10*7 + 300*25 + 16*12 + 2 = 8814 numbers per step without the route,
+against the paper's 8892 (whose breakdown the paper does not give); the
+route adds 3 per point (30 at the pipeline's R = 10).
 """
 
 from __future__ import annotations
@@ -52,6 +57,10 @@ class ObsConfig:
     # WOMD samples polylines every 0.5 m, so the 300 nearest points of the
     # full roadgraph reach only ~10 m around the SDC; stride 4 reaches ~40 m.
     roadgraph_stride: int = 1
+    # Route conditioning (docs/observation.md): R points of the logged SDC path
+    # ahead of the point nearest the SDC, spaced along it.  0 = none (the paper).
+    route_points: int = 0
+    route_spacing_m: float = 4.0
 
     @property
     def num_roadgraph_points(self) -> int:
@@ -62,7 +71,7 @@ class ObsConfig:
         h, n, l = self.history, self.num_objects, self.num_lights
         return (h * (OBJECT_FEATURES + 1) + n * h * (OBJECT_FEATURES + 1)
                 + self.num_roadgraph_points * (ROADGRAPH_FEATURES + 1)
-                + l * (LIGHT_FEATURES + 1) + 2)
+                + l * (LIGHT_FEATURES + 1) + 2 + 3 * self.route_points)
 
 
 @struct.dataclass
@@ -76,6 +85,8 @@ class Observation:
     lights: jnp.ndarray  # [..., L, 11] float32
     lights_mask: jnp.ndarray  # [..., L] bool
     goal: jnp.ndarray  # [..., 2] float32
+    route: jnp.ndarray  # [..., R, 2] float32
+    route_mask: jnp.ndarray  # [..., R] bool
 
 
 def zeros_observation(cfg: ObsConfig = ObsConfig(), batch_shape: tuple = ()) -> Observation:
@@ -89,6 +100,7 @@ def zeros_observation(cfg: ObsConfig = ObsConfig(), batch_shape: tuple = ()) -> 
         roadgraph=jnp.zeros(b + (p, k, ROADGRAPH_FEATURES), f32), roadgraph_mask=jnp.zeros(b + (p, k), bool),
         lights=jnp.zeros(b + (l, LIGHT_FEATURES), f32), lights_mask=jnp.zeros(b + (l,), bool),
         goal=jnp.zeros(b + (2,), f32),
+        route=jnp.zeros(b + (cfg.route_points, 2), f32), route_mask=jnp.zeros(b + (cfg.route_points,), bool),
     )
 
 

@@ -119,7 +119,7 @@ def test_preset_parameter_counts_match_docs():
     for name in ("tiny", "small", "large"):
         net = nnx.eval_shape(lambda: PolicyNet(preset(name), PhnnConfig(), rngs=nnx.Rngs(0)))
         counts[name] = parameter_counts(net)["total"]
-    assert counts == {"tiny": 174_467, "small": 19_521_091, "large": 50_367_683}
+    assert counts == {"tiny": 169_923, "small": 19_521_091, "large": 50_367_683}
 
 
 def test_action_token_dropout_only_in_training():

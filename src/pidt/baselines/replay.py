@@ -38,6 +38,8 @@ class PackedObs:
     lights_state: jnp.ndarray  # [..., L] int8
     lights_mask: jnp.ndarray  # [..., L] bool
     goal: jnp.ndarray  # [..., 2] float32
+    route: jnp.ndarray  # [..., R, 2] float32
+    route_mask: jnp.ndarray  # [..., R] bool
 
 
 def _code(onehot):
@@ -49,7 +51,8 @@ def pack_obs(obs: Observation) -> PackedObs:
         sdc=obs.sdc, sdc_mask=obs.sdc_mask, objects=obs.objects, objects_mask=obs.objects_mask,
         roadgraph_xy=obs.roadgraph[..., :4], roadgraph_type=_code(obs.roadgraph[..., 4:]),
         roadgraph_mask=obs.roadgraph_mask, lights_xy=obs.lights[..., :2],
-        lights_state=_code(obs.lights[..., 2:]), lights_mask=obs.lights_mask, goal=obs.goal)
+        lights_state=_code(obs.lights[..., 2:]), lights_mask=obs.lights_mask, goal=obs.goal,
+        route=obs.route, route_mask=obs.route_mask)
 
 
 def unpack_obs(p: PackedObs) -> Observation:
@@ -59,7 +62,7 @@ def unpack_obs(p: PackedObs) -> Observation:
         roadgraph=jnp.concatenate([p.roadgraph_xy, onehot(p.roadgraph_type, NUM_RG_TYPES)], -1),
         roadgraph_mask=p.roadgraph_mask,
         lights=jnp.concatenate([p.lights_xy, onehot(p.lights_state, NUM_TRAFFIC_LIGHT_STATES)], -1),
-        lights_mask=p.lights_mask, goal=p.goal)
+        lights_mask=p.lights_mask, goal=p.goal, route=p.route, route_mask=p.route_mask)
 
 
 def transition_buffer(num_envs: int, steps_per_episode: int, capacity: int, batch_size: int,

@@ -85,7 +85,7 @@ class DTConfig:
 
 
 PRESETS = {
-    "tiny": dict(width=64, blocks=2, heads=4, point_width=32),
+    "tiny": dict(width=64, blocks=2, heads=4, point_width=16),
     "small": dict(width=384, blocks=10, heads=16, point_width=64),
     "large": dict(width=512, blocks=15, heads=16, point_width=64),
 }

@@ -10,7 +10,9 @@ Branches (paper Sec. IV-A), each ending in a d-wide feature:
              max-pool over obstacles.
   lights     MLP per light, masked max-pool over lights.
   goal       MLP over the relative goal.
-The five features are concatenated and fused by an MLP and a LayerNorm.
+  route      MLP over the flattened, masked route points (only when the
+             observation has them: ObsConfig.route_points > 0).
+The features are concatenated and fused by an MLP and a LayerNorm.
 
 Inputs are normalised here, so that callers pass raw SI observations
 (pidt.obs_types): positions / POSITION_SCALE (50 m), yaw as (cos, sin),
@@ -104,7 +106,9 @@ class SceneEncoder(nnx.Module):
         self.objects = MLP(h * OBJECT_INPUT, width, width, rngs=rngs)
         self.lights = MLP(LIGHT_FEATURES + 1, width, width, rngs=rngs)
         self.goal = MLP(2, width, width, rngs=rngs)
-        self.fuse = MLP(5 * width, width, width, rngs=rngs)
+        r = obs_cfg.route_points
+        self.route = MLP(3 * r, width, width, rngs=rngs) if r else None
+        self.fuse = MLP((5 + bool(r)) * width, width, width, rngs=rngs)
         self.norm = nnx.LayerNorm(width, rngs=rngs)
 
     def __call__(self, obs: Observation):
@@ -124,5 +128,9 @@ class SceneEncoder(nnx.Module):
         lights = masked_max(self.lights(_scale_xy(lights, obs.lights_mask, *enc)), obs.lights_mask)
 
         goal = self.goal(encode_position(obs.goal, *enc))
-        fused = jnp.concatenate([rg, sdc, objs, lights, goal], axis=-1)
+        parts = [rg, sdc, objs, lights, goal]
+        if self.route is not None:
+            route = jnp.concatenate([obs.route, jnp.ones_like(obs.route[..., :1])], axis=-1)
+            parts.append(self.route(_scale_xy(route, obs.route_mask, *enc).reshape(lead + (-1,))))
+        fused = jnp.concatenate(parts, axis=-1)
         return self.norm(self.fuse(fused))

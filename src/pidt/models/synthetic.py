@@ -36,7 +36,9 @@ def random_observation(cfg: ObsConfig, batch_shape: tuple, rng: np.random.Genera
         objects=boxes(b + (n, h)), objects_mask=rng.random(b + (n, h)) < 0.7,
         roadgraph=rg, roadgraph_mask=rng.random(b + (p, k)) < 0.8,
         lights=lights, lights_mask=rng.random(b + (l,)) < 0.5,
-        goal=rng.normal(0, 50, b + (2,)).astype(f32))
+        goal=rng.normal(0, 50, b + (2,)).astype(f32),
+        route=rng.normal(0, 20, b + (cfg.route_points, 2)).astype(f32),
+        route_mask=rng.random(b + (cfg.route_points,)) < 0.9)
 
 
 def random_window(cfg: ObsConfig, batch: int, context: int, horizon: int, seed: int) -> Window:
