@@ -5,7 +5,10 @@ before any test module: JAX and TensorFlow-style logging read these variables
 once, when they load.
 """
 
+import atexit
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -14,6 +17,16 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 # Tests are meant to be deterministic and runnable anywhere, so they use the
 # CPU unless the caller asks for a platform explicitly (e.g. on a GPU box).
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# One persistent XLA compilation cache for the whole session, its own
+# subprocesses included (the stage scripts under `dvc repro` in
+# test_dvc_pipeline compile the same programs once per process otherwise).
+# Entries are keyed by the program, so a hit runs the same executable: it
+# changes compile time only, never results. Removed at exit.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _cache = tempfile.mkdtemp(prefix="pidt-test-xla-cache-")
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 # Real scenarios live outside the repository (their licence forbids copying
