@@ -125,6 +125,8 @@ train:                     # AdamW, linear warmup + cosine decay (paper gives no
   checkpoint_every: 200
   keep_checkpoints: 2
   log_every: 10
+  prefetch: 2              # batches loaded ahead on a background thread (overlaps the step; same batches); 0 = inline
+  episode_cache: 1024      # episodes kept decoded by the window loader (LRU); the default's ~850 fit in ~2.3 GB
   monitor_every: 500       # closed-loop monitor (off-road / failure vs step) every N steps; 0 = off
 
 policy:                    # closed-loop DT policy

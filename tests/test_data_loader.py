@@ -47,6 +47,14 @@ def test_window_pads_the_episode_start():
     np.testing.assert_array_equal(w["timestep"][2:], [0, 1, 2])
     np.testing.assert_array_equal(w["rtg"][2:], ep["rtg"][:3])
     assert (w["action"][:2] == 0).all() and w["future_xy"].shape == (5, 4, 2)
+    # Masks stay boolean, padded steps included (they once became int64).
+    assert all(w[k].dtype == bool for k in ("mask", "future_mask", "obs.objects_mask", "obs.route_mask"))
+    np.testing.assert_array_equal(w["obs.objects_mask"][:2], False)
+    np.testing.assert_array_equal(w["obs.objects"][2:], ep["obs.objects"][:3])
+    # A window past the start is the episode's steps, unpadded.
+    late = make_window(ep, 9, context=5, horizon=4)
+    np.testing.assert_array_equal(late["obs.roadgraph"], ep["obs.roadgraph"][5:10])
+    assert late["mask"].all()
 
 
 def test_batches_are_deterministic_by_seed(shards):

@@ -106,6 +106,26 @@ def test_interrupted_run_resumes_to_the_same_parameters(tmp_path):
         np.testing.assert_array_equal(a, b)
 
 
+def test_prefetched_batches_train_the_same_parameters_and_stop_at_until(tmp_path):
+    """train.prefetch loads batches ahead on a thread: the same batches in the
+    same order (the same parameters as inline loading), each step's batch
+    asked for once, none past until_step (stage two counts what it draws)."""
+    inline = _fit(_params(prefetch=0), _batches, tmp_path / "inline")
+    calls = []
+
+    def recorded(step):
+        calls.append(step)
+        return _batches(step)
+
+    params = _params(prefetch=3)
+    _fit(params, recorded, tmp_path / "ahead", until_step=6)
+    assert calls == list(range(6))
+    ahead = _fit(params, recorded, tmp_path / "ahead")
+    assert ahead.resumed_from == 6 and calls == list(range(8))
+    for a, b in zip(_leaves(inline.net), _leaves(ahead.net)):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_nan_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(tmp_path):
     params = _params()
 

@@ -399,6 +399,17 @@ class Train(Section):
     checkpoint_every: int = param(200, min=1)
     keep_checkpoints: int = param(2, min=1)
     log_every: int = param(10, min=1)
+    # Batches prepared ahead of the step on a background thread (pidt.train
+    # fit): reading and decoding episode shards then overlaps the jitted step.
+    # Does not change what is trained (batch k is a pure function of k); 0 =
+    # load each batch inline, as before.
+    prefetch: int = param(2, min=0)
+    # Episodes the window loader keeps decoded in memory (LRU; pidt.data
+    # EpisodeSource): a window is drawn from a random episode, and decoding
+    # one (zstd) costs ~3 ms, so a cache that holds the whole training set
+    # reads each shard record once per run. The default's ~850 episodes take
+    # ~2.3 GB; does not change what is trained.
+    episode_cache: int = param(1024, min=1)
     # Closed-loop check during training: every this many steps (and at the
     # end) the current policy drives the held-out monitor scenarios
     # (extract.monitor_scenarios) against IDM agents; off-road, collision and

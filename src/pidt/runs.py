@@ -267,7 +267,7 @@ def expert_loader(params, seed: int, batch_size: int | None = None, workers: int
     paths = sorted(Path(expert_dir).glob("*.array_record"))
     if not paths:
         raise SystemExit(f"{expert_dir}: no episode shards (run stages/rollout.py first)")
-    ds = window_dataset(EpisodeSource(paths), batch_size=batch_size or params.train.batch_size, seed=seed,
+    ds = window_dataset(EpisodeSource(paths, cache_size=params.train.episode_cache), batch_size=batch_size or params.train.batch_size, seed=seed,
                         context=params.model.context, horizon=params.model.phnn.horizon,
                         sequence=params.train.sequence)
     return WindowLoader(ds, workers=workers)

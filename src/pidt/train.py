@@ -26,6 +26,12 @@ Checkpoints (orbax CheckpointManager) in `checkpoint_dir/<step>/` with items
 section).  `fit` resumes from the latest one; because batches are a pure
 function of the step and dropout keys are fold_in(seed, step), a resumed run
 ends bit-identical to an uninterrupted one.
+
+Input pipeline: `fit` calls get_batch(k) for k = start .. until-1 in order on
+one background thread, train.prefetch batches ahead of the step that uses
+them, so reading and decoding episodes overlaps the jitted step instead of
+adding to it.  get_batch must therefore not depend on what the main thread
+does between steps (it is a pure function of k everywhere in pidt).
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ import json
 import math
 import os
 import re
+import collections
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Callable
 from pathlib import Path
 
@@ -270,6 +278,39 @@ class FitResult:
     resumed_from: int | None  # checkpoint step the run started from
 
 
+class _Prefetcher:
+    """get_batch(start), get_batch(start + 1), ... computed `depth` ahead on one
+    worker thread (so in order), never past `until`; `take(k)` returns batch k
+    or raises what get_batch(k) raised.  depth 0 calls get_batch inline."""
+
+    def __init__(self, get_batch: Callable[[int], Window], start: int, until: int, depth: int):
+        self._get, self._until, self._depth = get_batch, until, depth
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pidt-prefetch") if depth else None
+        self._pending: collections.deque = collections.deque()
+        self._next = start
+        for _ in range(depth):
+            self._submit()
+
+    def _submit(self):
+        if self._next < self._until:
+            self._pending.append((self._next, self._pool.submit(self._get, self._next)))
+            self._next += 1
+
+    def take(self, k: int) -> Window:
+        if self._pool is None:
+            return self._get(k)
+        step, future = self._pending.popleft()
+        assert step == k, (step, k)
+        self._submit()
+        return future.result()
+
+    def close(self):
+        if self._pool is not None:
+            for _, future in self._pending:
+                future.cancel()
+            self._pool.shutdown(wait=True)
+
+
 def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
         until_step: int | None = None, obs_cfg: ObsConfig | None = None,
         init_from=None, live=None, progress: bool = False,
@@ -348,9 +389,10 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
         except Exception as exc:  # the asynchronous part of a save failed
             raise CheckpointError(f"{checkpoint_dir}: saving a checkpoint failed: {_first_line(exc)}") from exc
 
+    batches = _Prefetcher(get_batch, start, until, tcfg.prefetch)
     try:
         for k in range(start, until):
-            batch = get_batch(k)
+            batch = batches.take(k)
             rows = jax.tree.leaves(batch)[0].shape[0]
             if rows != local_rows:
                 raise ValueError(f"get_batch({k}) returned {rows} rows; expected "
@@ -388,6 +430,7 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
                 bar.set_postfix(loss=f"{last['loss']:.4f}")
         wait_for_saves()
     finally:
+        batches.close()
         if bar is not None:
             bar.close()
         mngr.close()

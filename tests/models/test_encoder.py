@@ -35,6 +35,46 @@ def test_masked_max_ignores_masked_rows_and_is_zero_when_empty():
     np.testing.assert_array_equal(masked_max(x, jnp.zeros(3, bool)), [0.0, 0.0])
 
 
+def _reference_max(x, mask, axis=-2):
+    m = jnp.expand_dims(mask, -1)
+    return jnp.where(jnp.any(m, axis=axis), jnp.max(jnp.where(m, x, -jnp.inf), axis=axis), 0.0)
+
+
+def test_masked_max_gradient_reaches_only_the_valid_maximum():
+    x = jnp.array([[1.0, 5.0], [9.0, -1.0], [3.0, 2.0]])
+    weights = jnp.array([2.0, 3.0])
+    grad = jax.grad(lambda v, m: jnp.sum(masked_max(v, m) * weights))
+    np.testing.assert_array_equal(grad(x, jnp.array([True, False, True])), [[0, 3], [0, 0], [2, 0]])
+    np.testing.assert_array_equal(grad(x, jnp.zeros(3, bool)), np.zeros((3, 2)))
+
+
+def test_masked_max_equals_jnp_max_in_value_and_gradient():
+    rng = np.random.default_rng(0)
+    x = jnp.asarray(rng.normal(size=(4, 3, 7, 5)), jnp.float32)
+    mask = jnp.asarray(rng.random((4, 3, 7)) > 0.5).at[0, 1].set(False)  # one empty set
+    np.testing.assert_array_equal(masked_max(x, mask), _reference_max(x, mask))
+    w = jnp.asarray(rng.normal(size=(4, 3, 5)), jnp.float32)
+    ours = jax.grad(lambda v: jnp.sum(masked_max(v, mask) * w))(x)
+    ref = jax.grad(lambda v: jnp.sum(_reference_max(v, mask) * w))(x)
+    np.testing.assert_array_equal(ours, ref)  # random floats: no ties
+    # Over another axis (the encoder pools polylines with axis -2 of [..., P, d]).
+    np.testing.assert_array_equal(masked_max(x, mask, axis=1), _reference_max(x, mask, axis=1))
+
+
+def test_polyline_encoder_equals_its_concatenated_mix_layer():
+    """The pooled half of the mix layer is applied per polyline: the same
+    function as mix(concat[h, pooled]) applied per point."""
+    from pidt.models.encoder import PolylineEncoder, _scale_xy
+
+    enc = PolylineEncoder(8, 16, rngs=nnx.Rngs(1))
+    obs = _obs(2, (2, 3))
+    pts, mask = obs.roadgraph, obs.roadgraph_mask
+    h = enc.pre(_scale_xy(pts, mask))
+    pooled = masked_max(h, mask)
+    mixed = enc.mix(jnp.concatenate([h, jnp.broadcast_to(pooled[..., None, :], h.shape)], axis=-1))
+    np.testing.assert_allclose(enc(pts, mask), enc.out(masked_max(mixed, mask)), rtol=1e-5, atol=1e-5)
+
+
 def test_masked_content_does_not_change_the_token_but_valid_content_does():
     enc, obs = _encoder(), _obs()
     base = enc(obs)

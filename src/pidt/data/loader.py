@@ -78,13 +78,17 @@ class EpisodeSource:
 
 def make_window(ep: dict, end: int, context: int, horizon: int) -> dict:
     """The window of `context` steps ending at step `end` of episode `ep` (flat dict)."""
-    idx = end - context + 1 + np.arange(context)
-    real = idx >= 0
-    ic = np.maximum(idx, 0)
+    start = end - context + 1
+    pad = max(0, -start)
+    real = np.arange(context) >= pad
 
     def take(a, fill=0):
-        out = a[ic]
-        return np.where(real.reshape((-1,) + (1,) * (out.ndim - 1)), out, np.zeros_like(out) + fill)
+        # A view of the steps (the batch stacks it into a copy); masked
+        # steps before the episode start are `fill`, in a's own dtype.
+        steps = a[max(start, 0):end + 1]
+        if not pad:
+            return steps
+        return np.concatenate([np.full((pad,) + a.shape[1:], fill, a.dtype), steps])
 
     win = {f"obs.{f}": take(ep[f"obs.{f}"]) for f in episodes.OBS_FIELDS}
     win.update(

@@ -25,6 +25,7 @@ leading batch shape.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from flax import nnx
 
@@ -44,14 +45,26 @@ class MLP(nnx.Module):
         self.fc2 = nnx.Linear(d_hidden, d_out, rngs=rngs)
 
     def __call__(self, x):
-        return self.fc2(nnx.relu(self.fc1(x)))
+        # On one 2-D matrix: XLA:CPU runs a dot and its gradient over 4-5
+        # leading axes (batch, step, polyline, point) ~2x slower than over one.
+        flat = x.reshape(-1, x.shape[-1])
+        y = self.fc2(nnx.relu(self.fc1(flat)))
+        return y.reshape(x.shape[:-1] + y.shape[-1:])
 
 
 def masked_max(x, mask, axis: int = -2):
-    """Max over `axis` of x [..., N, D] where mask [..., N]; 0 where nothing is valid."""
+    """Max over `axis` of x [..., N, D] where mask [..., N]; 0 where nothing is valid.
+
+    The max is picked as a one-hot selection at the argmax: the same values as
+    jnp.max, but its gradient is one select instead of reduce_max's
+    compare-count-divide passes (the roadgraph pools are the encoder's
+    largest tensors; on ties the first maximum takes the whole gradient)."""
     m = jnp.expand_dims(mask, -1)
-    pooled = jnp.max(jnp.where(m, x, -jnp.inf), axis=axis)
-    return jnp.where(jnp.any(m, axis=axis), pooled, 0.0)
+    ax = axis % x.ndim
+    idx = jnp.argmax(jax.lax.stop_gradient(jnp.where(m, x, -jnp.inf)), axis=ax, keepdims=True)
+    at = jax.lax.broadcasted_iota(jnp.int32, (1,) * ax + (x.shape[ax],) + (1,) * (x.ndim - ax - 1), ax)
+    pooled = jnp.sum(jnp.where(at == idx, x, 0.0), axis=ax)
+    return jnp.where(jnp.any(m, axis=ax), pooled, 0.0)
 
 
 def encode_position(v, encoding: str = "linear", scale: float = POSITION_SCALE):
@@ -90,9 +103,18 @@ class PolylineEncoder(nnx.Module):
     def __call__(self, points, mask, encoding: str = "linear", scale: float = POSITION_SCALE):
         h = self.pre(_scale_xy(points, mask, encoding, scale))
         pooled = masked_max(h, mask)  # [..., P, dp]
-        h = jnp.concatenate([h, jnp.broadcast_to(pooled[..., None, :], h.shape)], axis=-1)
-        h = masked_max(self.mix(h), mask)
-        return self.out(h)
+        fc1 = self.mix.fc1
+        if isinstance(fc1, nnx.Linear):
+            # mix(concat[h, pooled]): the pooled half of the first layer is
+            # applied once per polyline, not once per point (same function).
+            d, k = h.shape[-1], fc1.kernel[...]
+            per_point = (h.reshape(-1, d) @ k[:d]).reshape(h.shape[:-1] + (k.shape[-1],))
+            a = per_point + (pooled @ k[d:] + fc1.bias[...])[..., None, :]
+            flat = nnx.relu(a).reshape(-1, a.shape[-1])
+            h = self.mix.fc2(flat).reshape(a.shape[:-1] + (-1,))
+        else:  # a packed (quantised) layer: apply it as it is
+            h = self.mix(jnp.concatenate([h, jnp.broadcast_to(pooled[..., None, :], h.shape)], axis=-1))
+        return self.out(masked_max(h, mask))
 
 
 class SceneEncoder(nnx.Module):
