@@ -116,3 +116,14 @@ def test_episode_sequences_hold_whole_episodes(shards):
         np.testing.assert_array_equal(w.timestep[0], np.arange(S))
         seen.append(k)
     assert sorted(seen) == list(range(len(src)))
+
+
+def test_closing_a_loader_empties_its_episode_cache(shards):
+    from pidt.data import EpisodeSource
+
+    source = EpisodeSource(shards, cache_size=8)
+    loader = WindowLoader(window_dataset(source, batch_size=2, seed=0, context=3, horizon=2), source=source)
+    loader.get_batch(0)
+    assert len(source._cache) > 0
+    loader.close()
+    assert len(source._cache) == 0

@@ -267,10 +267,11 @@ def expert_loader(params, seed: int, batch_size: int | None = None, workers: int
     paths = sorted(Path(expert_dir).glob("*.array_record"))
     if not paths:
         raise SystemExit(f"{expert_dir}: no episode shards (run stages/rollout.py first)")
-    ds = window_dataset(EpisodeSource(paths, cache_size=params.train.episode_cache), batch_size=batch_size or params.train.batch_size, seed=seed,
+    source = EpisodeSource(paths, cache_size=params.train.episode_cache)
+    ds = window_dataset(source, batch_size=batch_size or params.train.batch_size, seed=seed,
                         context=params.model.context, horizon=params.model.phnn.horizon,
                         sequence=params.train.sequence)
-    return WindowLoader(ds, workers=workers)
+    return WindowLoader(ds, workers=workers, source=source)
 
 
 def stage_one_params(params, variant: str, seed: int):

@@ -278,6 +278,20 @@ class FitResult:
     resumed_from: int | None  # checkpoint step the run started from
 
 
+_PREFETCH_POOL: ThreadPoolExecutor | None = None
+
+
+def _prefetch_pool() -> ThreadPoolExecutor:
+    # One thread for the whole process, not one per run: glibc gives each new
+    # thread its own malloc arena, and the decoded episodes a finished run
+    # freed in the old thread's arena would not be reused by the next run's
+    # (measured: +2.3 GB per run of train_dt).
+    global _PREFETCH_POOL
+    if _PREFETCH_POOL is None:
+        _PREFETCH_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pidt-prefetch")
+    return _PREFETCH_POOL
+
+
 class _Prefetcher:
     """get_batch(start), get_batch(start + 1), ... computed `depth` ahead on one
     worker thread (so in order), never past `until`; `take(k)` returns batch k
@@ -285,7 +299,7 @@ class _Prefetcher:
 
     def __init__(self, get_batch: Callable[[int], Window], start: int, until: int, depth: int):
         self._get, self._until, self._depth = get_batch, until, depth
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pidt-prefetch") if depth else None
+        self._pool = _prefetch_pool() if depth else None
         self._pending: collections.deque = collections.deque()
         self._next = start
         for _ in range(depth):
@@ -305,10 +319,14 @@ class _Prefetcher:
         return future.result()
 
     def close(self):
-        if self._pool is not None:
-            for _, future in self._pending:
-                future.cancel()
-            self._pool.shutdown(wait=True)
+        """Cancels what has not started and waits for what has (the pool
+        outlives the run; nothing of this run may still be running on it)."""
+        for _, future in self._pending:
+            future.cancel()
+        for _, future in self._pending:
+            if not future.cancelled():
+                future.exception()  # waits; an error of a batch never used is dropped
+        self._pending.clear()
 
 
 def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,

@@ -59,6 +59,12 @@ class EpisodeSource:
                 self._cache.popitem(last=False)
         return arrays
 
+    def clear(self) -> None:
+        """Drops the decoded episodes (a loader's close: the next run's cache
+        must not grow beside this one's)."""
+        with self._lock:
+            self._cache.clear()
+
     def _where(self, i: int) -> str:
         shard = int(np.searchsorted(self._starts, i, side="right")) - 1
         return f"{self._paths[shard]}: record {i - int(self._starts[shard])}"
@@ -176,8 +182,8 @@ class WindowLoader:
     processes: sequential steps come from a grain multiprocess prefetch
     started at the requested step; any other step restarts it there."""
 
-    def __init__(self, dataset: grain.MapDataset, workers: int = 0):
-        self.dataset, self.workers = dataset, workers
+    def __init__(self, dataset: grain.MapDataset, workers: int = 0, source: EpisodeSource | None = None):
+        self.dataset, self.workers, self.source = dataset, workers, source
         self._it, self._next = None, None
 
     def get_batch(self, step: int) -> Window:
@@ -192,5 +198,7 @@ class WindowLoader:
 
     def close(self) -> None:
         """Stops the worker processes (their shared memory is released now,
-        not at interpreter exit)."""
+        not at interpreter exit) and empties `source`'s episode cache."""
         self._it, self._next = None, None
+        if self.source is not None:
+            self.source.clear()

@@ -25,6 +25,8 @@ leading batch shape.
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 from flax import nnx
@@ -52,18 +54,38 @@ class MLP(nnx.Module):
         return y.reshape(x.shape[:-1] + y.shape[-1:])
 
 
+def _argmax_select(x, idx, axis: int):
+    """Where `x`'s position along `axis` equals `idx` (keepdims argmax)."""
+    at = jax.lax.broadcasted_iota(jnp.int32, (1,) * axis + (x.shape[axis],) + (1,) * (x.ndim - axis - 1), axis)
+    return at == idx
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(1,))
+def _max_over(x, axis: int):
+    return jnp.max(x, axis=axis)
+
+
+def _max_over_fwd(x, axis):
+    return jnp.max(x, axis=axis), (x, jnp.argmax(x, axis=axis, keepdims=True))
+
+
+def _max_over_bwd(axis, res, g):
+    # The whole gradient to the (first) maximum: one select, where
+    # reduce_max's own rule compares, counts and divides over the full
+    # tensor (the roadgraph pools are the encoder's largest tensors).
+    x, idx = res
+    return (jnp.where(_argmax_select(x, idx, axis), jnp.expand_dims(g, axis), 0.0),)
+
+
+_max_over.defvjp(_max_over_fwd, _max_over_bwd)
+
+
 def masked_max(x, mask, axis: int = -2):
     """Max over `axis` of x [..., N, D] where mask [..., N]; 0 where nothing is valid.
-
-    The max is picked as a one-hot selection at the argmax: the same values as
-    jnp.max, but its gradient is one select instead of reduce_max's
-    compare-count-divide passes (the roadgraph pools are the encoder's
-    largest tensors; on ties the first maximum takes the whole gradient)."""
+    Its gradient goes to the first maximum only (jnp.max splits it over ties)."""
     m = jnp.expand_dims(mask, -1)
     ax = axis % x.ndim
-    idx = jnp.argmax(jax.lax.stop_gradient(jnp.where(m, x, -jnp.inf)), axis=ax, keepdims=True)
-    at = jax.lax.broadcasted_iota(jnp.int32, (1,) * ax + (x.shape[ax],) + (1,) * (x.ndim - ax - 1), ax)
-    pooled = jnp.sum(jnp.where(at == idx, x, 0.0), axis=ax)
+    pooled = _max_over(jnp.where(m, x, -jnp.inf), ax)
     return jnp.where(jnp.any(m, axis=ax), pooled, 0.0)
 
 
