@@ -36,14 +36,14 @@ does between steps (it is a pure function of k everywhere in pidt).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import math
 import os
 import re
-import collections
-from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -285,7 +285,8 @@ def _prefetch_pool() -> ThreadPoolExecutor:
     # One thread for the whole process, not one per run: glibc gives each new
     # thread its own malloc arena, and the decoded episodes a finished run
     # freed in the old thread's arena would not be reused by the next run's
-    # (measured: +2.3 GB per run of train_dt).
+    # (measured over three 250-step runs in one process: peak 3.7, 6.0, 6.7 GB
+    # with a thread per run, 3.7 GB throughout with this one).
     global _PREFETCH_POOL
     if _PREFETCH_POOL is None:
         _PREFETCH_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pidt-prefetch")
@@ -298,7 +299,7 @@ class _Prefetcher:
     or raises what get_batch(k) raised.  depth 0 calls get_batch inline."""
 
     def __init__(self, get_batch: Callable[[int], Window], start: int, until: int, depth: int):
-        self._get, self._until, self._depth = get_batch, until, depth
+        self._get, self._until = get_batch, until
         self._pool = _prefetch_pool() if depth else None
         self._pending: collections.deque = collections.deque()
         self._next = start
