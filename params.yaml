@@ -65,7 +65,7 @@ rollout:                   # expert rollouts (stage rollout)
   noise:                   # DART-style recovery data: noisy copies labelled with the expert's correction
     copies: 3              # extra episodes per scenario; 0 = the paper's data
     lateral: 0.7           # m, sigma of the AR(1) path offset
-    speed: 0.3             # m/s
+    speed: 1.0             # m/s (0.3 before: the learner lagged from standstill, docs/model.md s rows)
     correlation: 0.97      # per 0.1 s step
     seed: 0
 
@@ -209,9 +209,9 @@ baselines:                 # the other rows of Tables II-III (stage baselines, d
     lr: 0.001
     horizon: 10            # Wayformer-style: future positions predicted (<= rollout.future_steps)
   dqn:                     # double DQN, target network, replay
-    iterations: 16         # rollouts of num_envs episodes, each followed by updates_per_iteration updates
-    iterations_idm: 8      # the row trained vs IDM (IDM env steps cost ~10x)
-    updates_per_iteration: 24
+    iterations: 32         # rollouts of num_envs episodes, each followed by updates_per_iteration updates
+    iterations_idm: 32     # the row trained vs IDM (IDM env steps cost ~10x)
+    updates_per_iteration: 96  # 16 x 24 before: too few updates to learn (docs/baselines.md)
     batch_size: 64
     lr: 0.0005
     discount: 0.95
@@ -219,7 +219,9 @@ baselines:                 # the other rows of Tables II-III (stage baselines, d
     epsilon_start: 1.0
     epsilon_end: 0.05
     epsilon_fraction: 0.5  # share of the env steps epsilon decays over
-    replay_capacity: 20480
+    replay_capacity: 20480 # the most recent transitions (half of a run's 40,960)
+    n_step: 5              # > 1: adds the n-step double-Q TD loss (multi-step target); 1 = plain DQN
+    n_step_weight: 1.0
   dqfd:                    # DQN + expert replay, n-step returns, large-margin loss
     iterations: 16
     iterations_idm: 8

@@ -239,7 +239,7 @@ class RolloutNoise(Section):
     # visited state. copies 0 = the paper's data.
     copies: int = param(0, min=0)
     lateral: float = param(0.7, min=0.0)  # sigma, m
-    speed: float = param(0.3, min=0.0)  # sigma, m/s
+    speed: float = param(1.0, min=0.0)  # sigma, m/s
     correlation: float = param(0.97, min=0.0, lt=1.0)  # AR(1) coefficient per 0.1 s step
     seed: int = param(0, min=0)
 
@@ -616,9 +616,9 @@ class BaselineBC(Section):
 class BaselineDQN(Section):
     # DQN: iterations of (num_envs episodes played epsilon-greedy, then
     # updates_per_iteration gradient steps on replay batches).
-    iterations: int = param(16, min=1)
-    iterations_idm: int = param(8, min=1)  # the row trained against IDM (its env steps cost ~10x)
-    updates_per_iteration: int = param(24, min=1)
+    iterations: int = param(32, min=1)
+    iterations_idm: int = param(32, min=1)  # the row trained against IDM (its env steps cost ~10x)
+    updates_per_iteration: int = param(96, min=1)
     batch_size: int = param(64, min=2)
     lr: float = param(5e-4, gt=0.0)
     discount: float = param(0.95, gt=0.0, max=1.0)
@@ -626,12 +626,20 @@ class BaselineDQN(Section):
     epsilon_start: float = param(1.0, min=0.0, max=1.0)
     epsilon_end: float = param(0.05, min=0.0, max=1.0)
     epsilon_fraction: float = param(0.5, gt=0.0, max=1.0)  # share of the env steps epsilon decays over
-    replay_capacity: int = param(20480, min=1)  # transitions (default: every transition of the run)
+    replay_capacity: int = param(20480, min=1)  # transitions (the most recent; FIFO)
+    # n > 1 adds the n-step double-Q return's TD loss (weight n_step_weight) to the one-step
+    # one (Hessel et al.'s multi-step target; the paper gives no DQN setup); 1 = plain DQN.
+    n_step: int = param(5, min=1)
+    n_step_weight: float = param(1.0, min=0.0)
 
 
 @dataclass(frozen=True)
 class BaselineDQfD(BaselineDQN):
     # DQfD: DQN plus expert transitions in their own replay (kept for good).
+    # Its budget stays the smaller one: the expert replay learns in fewer updates.
+    iterations: int = param(16, min=1)
+    iterations_idm: int = param(8, min=1)
+    updates_per_iteration: int = param(24, min=1)
     pretrain_updates: int = param(150, min=0)  # on expert batches only, before the first rollout
     demo_ratio: float = param(0.25, gt=0.0, lt=1.0)  # share of each batch from the expert replay
     n_step: int = param(5, min=2)

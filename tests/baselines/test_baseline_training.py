@@ -91,6 +91,29 @@ def test_dqfd_losses_fall_on_a_fixed_replay(ctx):
     assert ms[-1]["margin_loss"] < ms[0]["margin_loss"]
 
 
+def test_dqn_takes_its_n_step_term_from_its_own_section(ctx):
+    """baselines.dqn.n_step 1 is plain DQN (one-step TD only); n > 1 adds the
+    n-step double-Q term, as DQfD's section does for DQfD."""
+    import dataclasses
+
+    from pidt.baselines.rows import ROWS
+    from pidt.baselines.trainers import make_trainer
+
+    params, context, _ = ctx
+
+    def with_dqn(**kw):
+        b = params.baselines
+        dqn = dataclasses.replace(b.dqn, batch_size=16, updates_per_iteration=1, replay_capacity=256, **kw)
+        return dataclasses.replace(params, baselines=dataclasses.replace(b, dqn=dqn))
+
+    plain = make_trainer(ROWS["dqn_playback"], with_dqn(n_step=1, n_step_weight=0.0), context, 0)
+    _, m = plain.iteration(plain.init(), 0)
+    assert plain.learner.cfg.window == 2 and "n_step_loss" not in m
+    multi = make_trainer(ROWS["dqn_idm"], with_dqn(n_step=3, n_step_weight=1.0), context, 0)
+    _, m = multi.iteration(multi.init(), 0)
+    assert multi.learner.cfg.window == 4 and np.isfinite(float(m["n_step_loss"])) and float(m["n_step_loss"]) > 0
+
+
 def test_ppo_value_loss_falls(ctx):
     tr = _trainer(ctx, "ppo")
     state = tr.init()

@@ -1,0 +1,191 @@
+"""One lever of docs/model.md's tables: stage one on the pipeline's training data, scored on the dev split.
+
+    python benchmarks/dev_lever.py s1 --seeds 0,1,2 -S rollout.noise.speed=1.0
+    python benchmarks/dev_lever.py q1 --row dqn_idm -S baselines.dqn.iterations_idm=16
+
+Run in a repository after `dvc repro` (it reads data/scenarios/train and data/expert).
+Each -S key=value overrides params.yaml (dotted keys, YAML values). Where one touches
+what the expert episodes hold (rollout.*, obs.*, reward.*, sim.*), the rollout stage's
+work is redone into .dev_lever/expert-<hash>/ (kept for the next row with the same
+overrides); otherwise data/expert is used as it is. Then, per seed, the stage-one
+variant (model.variant, default dt) is trained into .dev_lever/<tag>/seed-N (resumed
+like train_dt; the closed-loop monitor off unless -S train.monitor_every=N) and driven
+closed loop, 80 steps, on the dev scenarios against IDM and log playback. With --row
+ROW, the baseline row ROW (baselines.rows) is trained instead, by its own algorithm
+(pidt.baselines, into .dev_lever/<tag>/models), and its greedy policy scored the same
+way; --row random_bicycle_discrete (or random_bicycle) scores the uniform-random
+reference of that action space.
+
+Dev scenarios: the first --dev-count (64) of the synthetic generator's dev range
+(indices disjoint from train and validation), generated once into .dev_lever/dev/;
+--dev GLOB scores WOMD tf.Example files instead. Never the validation split: the
+levers are chosen here.
+
+Last line: {"tag", "sets", "seeds", "idm": {metric: {"mean", "std", "per_seed"}}, "playback": ..., "train_s"}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+WORK = Path(".dev_lever")
+DATA_KEYS = ("rollout", "obs", "reward", "sim")  # sections the expert episodes depend on
+METRICS = ("offroad", "collision", "failure", "ade", "route_progress")
+
+
+def apply_sets(raw: dict, sets: list[str]) -> dict:
+    for item in sets:
+        key, _, value = item.partition("=")
+        if not _:
+            raise SystemExit(f"dev_lever: -S {item!r}: expected key=value")
+        node, parts = raw, key.split(".")
+        for part in parts[:-1]:
+            if not isinstance(node.get(part), dict):
+                raise SystemExit(f"dev_lever: -S {key}: no section {part!r} in params.yaml")
+            node = node[part]
+        if parts[-1] not in node:
+            raise SystemExit(f"dev_lever: -S {key}: no parameter {parts[-1]!r} in params.yaml")
+        node[parts[-1]] = yaml.safe_load(value)
+    return raw
+
+
+def dev_scenarios(args, params) -> list:
+    from pidt import extract
+    from pidt.scenario_store import read_scenario_dir
+    from pidt.womd import synth
+
+    pattern = args.dev
+    if pattern is None:
+        tf_dir = WORK / "dev" / f"synth-{args.dev_count}"
+        if not tf_dir.exists():
+            tmp = tf_dir.with_suffix(".tmp")
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir(parents=True)
+            synth.write_split(tmp, "dev", args.dev_count, 8, params.synth.seed)
+            tmp.rename(tf_dir)
+        pattern = str(tf_dir / "*.tfrecord")
+    out = WORK / "dev" / ("scenarios-" + hashlib.sha256(pattern.encode()).hexdigest()[:12])
+    if not out.exists():
+        extract.extract_split(pattern, out, 1.0, workers=params.extract.workers,
+                              max_num_rg_points=params.data.max_num_rg_points, on_error=params.data.on_error,
+                              desc="dev_lever extract")
+    return list(read_scenario_dir(out))
+
+
+def expert_dir(params, sets: list[str]) -> Path:
+    from pidt import expert
+
+    data_sets = sorted(s for s in sets if s.split(".")[0] in DATA_KEYS)
+    if not data_sets:
+        return Path("data/expert")
+    out = WORK / ("expert-" + hashlib.sha256("\n".join(data_sets).encode()).hexdigest()[:12])
+    if not (out / "manifest.json").exists():
+        tmp = out.with_suffix(".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        manifest = expert.run_expert_dataset(Path("data/scenarios/train"), tmp, params)
+        (tmp / "manifest.json").write_text(json.dumps(manifest))
+        shutil.rmtree(out, ignore_errors=True)
+        tmp.rename(out)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("tag")
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("-S", dest="sets", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--dev", metavar="GLOB", help="score these WOMD tf.Example files instead of synthetic dev")
+    ap.add_argument("--dev-count", type=int, default=64)
+    ap.add_argument("--row", help="a baseline row of baselines.rows (or a random reference) instead of stage one")
+    args = ap.parse_args(argv)
+
+    from pidt import evaluate as E
+    from pidt.baselines.rows import RANDOM_REFERENCES, ROWS
+
+    if args.row and args.row not in ROWS and args.row not in RANDOM_REFERENCES:
+        raise SystemExit(f"dev_lever: --row {args.row}: not a row ({', '.join([*ROWS, *RANDOM_REFERENCES])})")
+    from pidt.config import Params, from_dict
+
+    raw = yaml.safe_load(Path("params.yaml").read_text())
+    raw["train"]["monitor_every"] = 0  # -S train.monitor_every=N turns the monitor back on
+    params = from_dict(Params, apply_sets(raw, args.sets))
+    seeds = [int(s) for s in args.seeds.split(",")]
+    dev = dev_scenarios(args, params)
+    edir = expert_dir(params, args.sets)
+    variant = params.model.variant
+    per_seed = {"idm": [], "playback": []}
+    train_s = []
+    for seed, builder, weights, seconds in (_baseline_policies(args.row, params, seeds, edir, args.tag) if args.row
+                                            else _stage_one_policies(params, variant, seeds, edir, args.tag)):
+        train_s.append(seconds)
+        for others in per_seed:
+            r = E.evaluate_scenarios(builder, weights, dev, others=others)
+            row = {k: float(np.nanmean(r[k])) * (1.0 if k == "ade" else 100.0) for k in METRICS}
+            per_seed[others].append(row)
+            print(f"{args.tag} seed {seed} vs {others}: " + ", ".join(f"{k} {v:.1f}" for k, v in row.items()),
+                  flush=True)
+    out = {"tag": args.tag, "sets": args.sets, "row": args.row, "seeds": seeds, "num_dev": len(dev),
+           "train_s": train_s}
+    for others, rows in per_seed.items():
+        out[others] = {k: {"mean": round(float(np.mean([r[k] for r in rows])), 2),
+                           "std": round(float(np.std([r[k] for r in rows])), 2),
+                           "per_seed": [round(r[k], 2) for r in rows]} for k in METRICS}
+    print(json.dumps(out))
+    return 0
+
+
+def _stage_one_policies(params, variant, seeds, edir, tag):
+    from pidt import closed_loop, runs
+    from pidt.train import restore_model
+
+    for seed in seeds:
+        run_dir = WORK / tag / f"seed-{seed}"
+        t0 = time.time()
+        runs.train_stage_one(params, variant, seed, run_dir, WORK / tag / f"live-{seed}", expert_dir=edir)
+        seconds = round(time.time() - t0, 1)
+        p = runs.stage_one_params(params, variant, seed)
+        net = restore_model(run_dir / "checkpoints", p)
+        target = closed_loop.resolve_target_return(p.policy.target_return, edir / "manifest.json")
+        builder, weights = closed_loop.dt_policy(net, p, target_return=target, precision=params.evaluate.precision)
+        yield seed, builder, weights, seconds
+
+
+def _baseline_policies(row, params, seeds, edir, tag):
+    import dataclasses
+
+    from pidt.baselines.rows import RANDOM_REFERENCES
+    from pidt.baselines.run import evaluation_policies, run_baselines
+
+    random = row in RANDOM_REFERENCES
+    params = dataclasses.replace(params, baselines=dataclasses.replace(params.baselines, rows=[] if random else [row]),
+                                 evaluate=dataclasses.replace(params.evaluate, seeds=list(seeds)))
+    models = WORK / tag / "models"
+    t0 = time.time()
+    if not random:
+        run_baselines(params, models=models, live_root=models.parent / "live", expert_dir=edir)
+    seconds = round((time.time() - t0) / len(seeds), 1)
+    if random:  # the reference has no weights: its "weights" are the seed (pidt.baselines.policy)
+        from pidt.baselines.policy import RandomPolicy
+        from pidt.env import make_space
+
+        space = make_space(RANDOM_REFERENCES[row][0], params.sim.dynamics, params.baselines.bins)
+        for seed in seeds:
+            yield seed, RandomPolicy(space), np.asarray(seed, np.int32), 0.0
+        return
+    for name, _, entries in evaluation_policies(params, models):
+        if name == row:
+            for seed, builder, weights in entries:
+                yield seed, builder, weights, seconds
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
