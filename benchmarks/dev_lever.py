@@ -2,6 +2,7 @@
 
     python benchmarks/dev_lever.py s1 --seeds 0,1,2 -S rollout.noise.speed=1.0
     python benchmarks/dev_lever.py q1 --row dqn_idm -S baselines.dqn.iterations_idm=16
+    python benchmarks/dev_lever.py p1 --stage-two -S adapt.lr=3e-5
 
 Run in a repository after `dvc repro` (it reads data/scenarios/train and data/expert).
 Each -S key=value overrides params.yaml (dotted keys, YAML values). Where one touches
@@ -14,7 +15,9 @@ closed loop, 80 steps, on the dev scenarios against IDM and log playback. With -
 ROW, the baseline row ROW (baselines.rows) is trained instead, by its own algorithm
 (pidt.baselines, into .dev_lever/<tag>/models), and its greedy policy scored the same
 way; --row random_bicycle_discrete (or random_bicycle) scores the uniform-random
-reference of that action space.
+reference of that action space. With --stage-two, stage two (pidt.adapt) is run from the
+pipeline's own stage-one DT (models/stage_one/dt/seed-N) with the overrides, into
+.dev_lever/<tag>/seed-N, and the stage-two policy is scored.
 
 Dev scenarios: the first --dev-count (64) of the synthetic generator's dev range
 (indices disjoint from train and validation), generated once into .dev_lever/dev/;
@@ -106,6 +109,7 @@ def main(argv=None) -> int:
     ap.add_argument("--dev", metavar="GLOB", help="score these WOMD tf.Example files instead of synthetic dev")
     ap.add_argument("--dev-count", type=int, default=64)
     ap.add_argument("--row", help="a baseline row of baselines.rows (or a random reference) instead of stage one")
+    ap.add_argument("--stage-two", action="store_true", help="stage two from models/stage_one/dt instead of stage one")
     args = ap.parse_args(argv)
 
     from pidt import evaluate as E
@@ -124,8 +128,10 @@ def main(argv=None) -> int:
     variant = params.model.variant
     per_seed = {"idm": [], "playback": []}
     train_s = []
-    for seed, builder, weights, seconds in (_baseline_policies(args.row, params, seeds, edir, args.tag) if args.row
-                                            else _stage_one_policies(params, variant, seeds, edir, args.tag)):
+    policies = (_baseline_policies(args.row, params, seeds, edir, args.tag) if args.row
+                else _stage_two_policies(params, seeds, edir, args.tag) if args.stage_two
+                else _stage_one_policies(params, variant, seeds, edir, args.tag))
+    for seed, builder, weights, seconds in policies:
         train_s.append(seconds)
         for others in per_seed:
             r = E.evaluate_scenarios(builder, weights, dev, others=others)
@@ -133,7 +139,7 @@ def main(argv=None) -> int:
             per_seed[others].append(row)
             print(f"{args.tag} seed {seed} vs {others}: " + ", ".join(f"{k} {v:.1f}" for k, v in row.items()),
                   flush=True)
-    out = {"tag": args.tag, "sets": args.sets, "row": args.row, "seeds": seeds, "num_dev": len(dev),
+    out = {"tag": args.tag, "sets": args.sets, "row": args.row, "stage_two": args.stage_two, "seeds": seeds, "num_dev": len(dev),
            "train_s": train_s}
     for others, rows in per_seed.items():
         out[others] = {k: {"mean": round(float(np.mean([r[k] for r in rows])), 2),
@@ -153,6 +159,23 @@ def _stage_one_policies(params, variant, seeds, edir, tag):
         runs.train_stage_one(params, variant, seed, run_dir, WORK / tag / f"live-{seed}", expert_dir=edir)
         seconds = round(time.time() - t0, 1)
         p = runs.stage_one_params(params, variant, seed)
+        net = restore_model(run_dir / "checkpoints", p)
+        target = closed_loop.resolve_target_return(p.policy.target_return, edir / "manifest.json")
+        builder, weights = closed_loop.dt_policy(net, p, target_return=target, precision=params.evaluate.precision)
+        yield seed, builder, weights, seconds
+
+
+def _stage_two_policies(params, seeds, edir, tag):
+    from pidt import adapt, closed_loop
+    from pidt.train import restore_model
+
+    for seed in seeds:
+        run_dir = WORK / tag / f"seed-{seed}"
+        t0 = time.time()
+        adapt.run_adapt(params, seed, Path(f"models/stage_one/dt/seed-{seed}"), run_dir, WORK / tag / f"live-{seed}",
+                        expert_dir=edir)
+        seconds = round(time.time() - t0, 1)
+        p = adapt.stage_two_params(params, seed)
         net = restore_model(run_dir / "checkpoints", p)
         target = closed_loop.resolve_target_return(p.policy.target_return, edir / "manifest.json")
         builder, weights = closed_loop.dt_policy(net, p, target_return=target, precision=params.evaluate.precision)
