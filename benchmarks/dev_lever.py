@@ -135,16 +135,15 @@ def main(argv=None) -> int:
         train_s.append(seconds)
         for others in per_seed:
             r = E.evaluate_scenarios(builder, weights, dev, others=others)
-            row = {k: float(np.nanmean(r[k])) * (1.0 if k == "ade" else 100.0) for k in METRICS}
+            row = {k: v for k, v in E.aggregate(r).items() if k in METRICS}  # % and m, as evaluate reports
             per_seed[others].append(row)
             print(f"{args.tag} seed {seed} vs {others}: " + ", ".join(f"{k} {v:.1f}" for k, v in row.items()),
                   flush=True)
     out = {"tag": args.tag, "sets": args.sets, "row": args.row, "stage_two": args.stage_two, "seeds": seeds, "num_dev": len(dev),
            "train_s": train_s}
     for others, rows in per_seed.items():
-        out[others] = {k: {"mean": round(float(np.mean([r[k] for r in rows])), 2),
-                           "std": round(float(np.std([r[k] for r in rows])), 2),
-                           "per_seed": [round(r[k], 2) for r in rows]} for k in METRICS}
+        out[others] = {k: {"mean": round(v["mean"], 2), "std": round(v["std"], 2),
+                           "per_seed": [round(r[k], 2) for r in rows]} for k, v in E.mean_std(rows).items()}
     print(json.dumps(out))
     return 0
 
