@@ -25,7 +25,7 @@ def _raw(**adapt_kw):
         "train": {"steps": 3, "batch_size": 8, "warmup_steps": 1, "checkpoint_every": 100, "log_every": 1,
                   "monitor_every": 0},  # no monitor split here (tests/test_train.py covers the monitor)
         "rollout": {"batch_size": 8},
-        "adapt": {"num_scenarios": 16, "buffer_transitions": 640, "iterations": 3,
+        "adapt": {"num_scenarios": 16, "buffer_transitions": 640, "iterations": 3, "offline_ratio": 0.0,
                   "hes": {"capacity": 64, "every": 8, "ratio": 0.5}, **adapt_kw},
         "evaluate": {"seeds": [0]},
     }
@@ -96,6 +96,45 @@ def test_batches_mix_hes_windows_at_the_ratio():
     assert n == 0  # nothing to draw from yet (before the first priority refresh)
 
 
+def test_offline_share_draws_stage_one_expert_windows():
+    from pidt.config import Hes
+
+    traj = buffers.TrajectoryBuffer(10)
+    traj.extend([0, 1, 2])
+    single, overall = buffers.PriorityBuffer(4), buffers.PriorityBuffer(4)
+    single.offer(np.array([[100, 1]]), np.array([1.0]))
+    overall.offer(np.array([[200, 3]]), np.array([1.0]))
+    keys, n = adapt.batch_keys(np.random.default_rng(0), traj, single, overall, Hes(ratio=0.25), 16, 80,
+                               offline_ratio=0.5, num_offline=5)
+    assert n == 4 and keys.shape == (16, 2)
+    off = keys[keys[:, 0] < 0]
+    assert len(off) == 8 and set((-1 - off[:, 0]).tolist()) <= set(range(5))  # episodes 0..4 of data/expert
+    assert off[:, 1].min() >= 0 and off[:, 1].max() < 80
+    assert set(keys[:4, 0]) <= {0, 1, 2}  # the rest: uniform D_traj windows
+    many = adapt.batch_keys(np.random.default_rng(1), traj, single, overall, Hes(enabled=False), 4000, 80,
+                            offline_ratio=1.0, num_offline=5)[0]
+    assert set((-1 - many[:, 0]).tolist()) == set(range(5))  # every expert episode, not only D_traj's
+    keys, _ = adapt.batch_keys(np.random.default_rng(0), traj, single, overall, Hes(enabled=False), 16, 80,
+                               offline_ratio=0.0, num_offline=5)
+    assert (keys[:, 0] >= 0).all()
+
+
+def test_offline_uids_read_the_expert_episode_as_stored(tmp_path):
+    eps = [{"reward": np.ones(3, np.float32), "rtg": np.array([7.0, 5.0, 1.0], np.float32),
+            "action_valid": np.ones(3, bool)} for _ in range(2)]
+    store = adapt.EpisodeStore(eps, tmp_path, 1.0)
+    assert store.get(adapt.offline_uid(1), None) is eps[1]  # the rollout stage's rtg, not a copy
+    assert not store.cache  # not kept beside the expert source's own cache
+
+
+def test_offline_and_hes_shares_must_leave_room():
+    from pidt.config import ConfigError
+
+    with pytest.raises(ConfigError, match="adapt.offline_ratio"):
+        _params(offline_ratio=0.6)  # + hes.ratio 0.5
+    assert _params(offline_ratio=0.6, hes={"enabled": False}).adapt.offline_ratio == 0.6
+
+
 def test_episodes_are_relabeled_with_the_run_discount(tmp_path):
     ep = {"reward": np.array([1.0, 0.0, 2.0], np.float32), "action_valid": np.ones(3, bool)}
     info = {"origin": "expert", "source": 0}
@@ -126,6 +165,7 @@ def test_small_run_fills_the_buffers(prepared):
     assert "explore/return" in st.history[1] and "explore/return" not in st.history[0]
     # HES: every training batch takes hes.ratio (0.5) of its windows from D_single / D_overall.
     assert [h["train/hes_share"] for h in st.history] == [0.5, 0.5]
+    assert [h["train/offline_share"] for h in st.history] == [0.0, 0.0]  # adapt.offline_ratio 0: the paper
     # PHNN: trained jointly (its loss logged, its weights moved).
     assert all("train/phnn_loss" in h for h in st.history)
     tmp, p = prepared
@@ -142,7 +182,7 @@ def test_small_run_fills_the_buffers(prepared):
 
 
 @pytest.mark.parametrize("switches", [dict(oirl=False, hes=True, phnn=False),
-                                      dict(oirl=False, hes=False, phnn=True)])
+                                      dict(oirl=False, hes=False, phnn=True, offline=True)])
 def test_ablation_switches_change_what_the_loop_does(prepared, switches):
     """Table I's switches, each doing what the paper says and nothing else:
     adapt.oirl adds the policy's exploration episodes, adapt.hes.enabled mixes
@@ -150,7 +190,8 @@ def test_ablation_switches_change_what_the_loop_does(prepared, switches):
     jointly.  With the full run (all on) these two runs tell the three
     switches apart: every pair of switches differs in one of them."""
     tmp, _ = prepared
-    p = _params(oirl=switches["oirl"], phnn=switches["phnn"],
+    offline = switches.get("offline", False)
+    p = _params(oirl=switches["oirl"], phnn=switches["phnn"], offline_ratio=0.5 if offline else 0.0,
                 hes={"capacity": 64, "every": 8, "ratio": 0.5, "enabled": switches["hes"]})
     name = "ablation-" + "-".join(k for k, v in switches.items() if v)
     st = _run(prepared, name, params=p)
@@ -164,6 +205,8 @@ def test_ablation_switches_change_what_the_loop_does(prepared, switches):
     else:
         assert st.single["keys"] == [] and st.overall["keys"] == []  # never filled
         assert [h["train/hes_share"] for h in st.history] == [0.0, 0.0]
+    # adapt.offline_ratio: that share of every batch from stage one's expert data (data/expert).
+    assert [h["train/offline_share"] for h in st.history] == ([0.5, 0.5] if offline else [0.0, 0.0])
     net, phnn_trained = _trained_phnn(tmp, name, p)
     if switches["phnn"]:
         assert phnn_trained is True and all("train/phnn_loss" in h for h in st.history)

@@ -15,8 +15,9 @@ scenarios, shuffled by the seed and cycled) until `adapt.num_scenarios`:
    adapt.hes.every episodes arrived since the last refresh, and offered to
    D_single (by the largest single-step action loss) and D_overall (by the
    summed loss); then adapt.iterations training steps run on batches that
-   mix uniform D_traj windows with adapt.hes.ratio of HES windows, with
-   ShuffleObstacleOrder applied.
+   mix uniform D_traj windows with adapt.hes.ratio of HES windows and
+   adapt.offline_ratio of windows drawn uniformly from stage one's whole
+   expert data, with ShuffleObstacleOrder applied.
 
 With adapt.phnn the network carries the PHNN, trained jointly (loss in
 pidt.train) and refining the applied action.  Resume: after every round the
@@ -109,18 +110,30 @@ def count_fills(params) -> int:
     return fills
 
 
+def offline_uid(index: int) -> int:
+    """The key uid of stage one's expert episode `index` (data/expert order):
+    negative, so it never meets a uid of the loop's own episodes."""
+    return -1 - index
+
+
 def batch_keys(rng: np.random.Generator, traj, single, overall, hes, batch_size: int,
-               steps: int) -> tuple[np.ndarray, int]:
+               steps: int, offline_ratio: float = 0.0, num_offline: int = 0) -> tuple[np.ndarray, int]:
     """(uid, end step) keys [batch_size, 2] of one training batch and how many
     of them come from the HES buffers: with hes.enabled (and both buffers
     holding windows), round(hes.ratio * batch_size) windows, half from
-    D_single and half from D_overall (each by priority); the rest uniformly
-    from D_traj."""
+    D_single and half from D_overall (each by priority); with offline_ratio,
+    round(offline_ratio * batch_size) windows uniformly over every window of
+    the `num_offline` expert episodes of stage one (uids offline_uid(i));
+    the rest uniformly from D_traj."""
     n_hes = int(round(hes.ratio * batch_size)) if hes.enabled and len(single) and len(overall) else 0
+    n_off = int(round(offline_ratio * batch_size)) if num_offline else 0
     n_one = n_hes // 2
-    keys = [traj.sample_windows(rng, batch_size - n_hes, steps)]
+    keys = [traj.sample_windows(rng, batch_size - n_hes - n_off, steps)]
     if n_hes:
         keys += [single.sample(rng, n_one), overall.sample(rng, n_hes - n_one)]
+    if n_off:
+        flat = rng.integers(0, num_offline * steps, n_off)
+        keys.append(np.stack([offline_uid(flat // steps), flat % steps], -1))
     return np.concatenate(keys), n_hes
 
 
@@ -142,7 +155,9 @@ class EpisodeStore:
             f.write(blob)
         self.cache[uid] = buffers.relabel(episodes.decode_episode(blob)[0], self.discount)
 
-    def get(self, uid: int, info: dict) -> dict:
+    def get(self, uid: int, info: dict | None) -> dict:
+        if uid < 0:  # stage one's expert episode -1 - uid, relabeled by the rollout stage (same discount)
+            return self.expert[-1 - uid]
         if uid not in self.cache:
             if info["origin"] == "expert":
                 self.cache[uid] = buffers.relabel(self.expert[info["source"]], self.discount)
@@ -194,7 +209,9 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     _drop_checkpoints_after(ckpt, st.train_step)
 
     manifest = json.loads((Path(expert_dir) / "manifest.json").read_text())
-    expert_src = EpisodeSource(sorted(Path(expert_dir).glob("*.array_record")))
+    # With an offline share every expert episode is read again and again: keep them decoded.
+    expert_src = EpisodeSource(sorted(Path(expert_dir).glob("*.array_record")),
+                               cache_size=p.train.episode_cache if a.offline_ratio else 256)
     got = np.asarray(expert_src[0]["reward"]).shape[0]
     if got != steps:
         raise SystemExit(f"adapt: {expert_dir} holds episodes of {got} steps but sim.rollout_steps is "
@@ -229,9 +246,9 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
         """Windows of `context` steps ending at each key's step; whole: each key's whole episode
         (train.sequence episode; HES keys then select the episodes holding their windows)."""
         if whole:
-            items = [make_window(store.get(int(u), info[int(u)]), steps - 1, steps, horizon) for u, _ in keys]
+            items = [make_window(store.get(int(u), info.get(int(u))), steps - 1, steps, horizon) for u, _ in keys]
         else:
-            items = [make_window(store.get(int(u), info[int(u)]), int(e), context, horizon) for u, e in keys]
+            items = [make_window(store.get(int(u), info.get(int(u))), int(e), context, horizon) for u, e in keys]
         if rng is not None:
             items = [shuffle.random_map(w, rng) for w in items]
         return to_window(phnn_supervised_where_executed({k: np.stack([w[k] for w in items]) for k in items[0]}))
@@ -262,9 +279,11 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     def get_batch_factory(snapshot_seed: int, drawn: dict):
         def get_batch(k: int):
             rng = np.random.default_rng([seed, snapshot_seed, k])
-            keys, n_hes = batch_keys(rng, traj, single, overall, a.hes, p.train.batch_size, steps)
+            keys, n_hes = batch_keys(rng, traj, single, overall, a.hes, p.train.batch_size, steps,
+                                     a.offline_ratio, len(expert_src))
             drawn["windows"] += len(keys)
             drawn["hes"] += n_hes
+            drawn["offline"] += int((keys[:, 0] < 0).sum())
             return windows(keys, rng, whole=p.train.sequence == "episode")
 
         return get_batch
@@ -318,7 +337,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 if a.hes.enabled and st.since_refresh >= a.hes.every:
                     refresh_priorities(weights, np.random.default_rng([seed, r, 7]))
                     st.since_refresh = 0
-                drawn = {"windows": 0, "hes": 0}
+                drawn = {"windows": 0, "hes": 0, "offline": 0}
                 result = fit(p, get_batch_factory(r, drawn), ckpt, until_step=st.train_step + a.iterations,
                              init_from=init_net if st.train_step == 0 else None)
                 net = result.net
@@ -327,6 +346,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 st.train_step += a.iterations
                 round_log.update({f"train/{k}": v for k, v in result.metrics.items()})
                 round_log["train/hes_share"] = drawn["hes"] / max(drawn["windows"], 1)
+                round_log["train/offline_share"] = drawn["offline"] / max(drawn["windows"], 1)
                 every = p.train.monitor_every
                 last = r == len(rounds(params)) - 1
                 if monitor is not None and (last or st.train_step // every > (st.train_step - a.iterations) // every):

@@ -458,7 +458,19 @@ class Adapt(Section):
     # return); "expert" = the expert's action at each visited state (DAgger;
     # with rollout.expert tracking, a correction back to the log).
     explore_labels: Literal["policy", "expert"] = "policy"
+    # Share of each training batch drawn uniformly from stage one's whole
+    # expert data (data/expert), beside D_traj and the HES buffers: stage two
+    # keeps the offline data it started from in its replay, as Online DT
+    # does. 0 = the paper (batches from D_traj, which holds the
+    # num_scenarios episodes only, and HES): measured to undo stage one
+    # (docs/model.md, o rows).
+    offline_ratio: float = param(0.5, min=0.0, max=1.0)
     hes: Hes = field(default_factory=Hes)
+
+    def _validate(self, prefix: str) -> None:
+        if self.hes.enabled and self.offline_ratio + self.hes.ratio > 1.0:
+            raise ConfigError(f"{_join(prefix, 'offline_ratio')}: {self.offline_ratio} + hes.ratio "
+                              f"{self.hes.ratio} > 1; the two shares of a batch must leave room for D_traj")
 
 
 @dataclass(frozen=True)

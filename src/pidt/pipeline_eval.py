@@ -42,6 +42,8 @@ def policies(params, models: Path):
     label = report.ablation_name(params.adapt)
     if params.adapt.phnn and not params.policy.refine:
         label += " (PHNN trained, actions not refined: policy.refine false)"
+    if params.adapt.offline_ratio:
+        label += f" [{params.adapt.offline_ratio:g} of each batch from stage one's data: adapt.offline_ratio]"
     out.append(("pidt", label, seeds))
     if params.baselines.rows:  # the other rows of Tables II-III and their random references
         from pidt.baselines.run import evaluation_policies
