@@ -144,6 +144,7 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
   warmup_steps: 20
   explore_target_return: 80.0  # return-to-go of exploration rollouts: a number | expert (mean expert g_0)
   explore_labels: policy   # policy (the paper) | expert (DAgger: the expert's correction at visited states)
+  explore_others: playback # other agents of the exploration rollouts: playback (the paper) | idm
   offline_ratio: 0.5       # share of each batch from stage one's whole expert data; 0 = the paper (docs/model.md o rows)
   hes:                     # hybrid experience sampling (Sec. IV-C)
     enabled: true

@@ -214,6 +214,23 @@ def test_ablation_switches_change_what_the_loop_does(prepared, switches):
         assert net.phnn is None and not any("train/phnn_loss" in h for h in st.history)
 
 
+def test_exploration_drives_against_the_agents_of_explore_others(prepared):
+    """adapt.explore_others: the same policy (the weights after round 0 agree,
+    the seed does) explores the same scenario against IDM agents instead of
+    the log: the SDC starts where it did, the other cars then move otherwise."""
+    from pidt import episodes
+
+    tmp, _ = prepared
+    full = _full(prepared)
+    st = _run(prepared, "explore-idm", params=_params(explore_others="idm"))
+    uid = next(u for u in st.traj["uids"] if st.episodes[str(u)]["origin"] == "policy")
+    assert full["episodes"][str(uid)] == st.episodes[str(uid)]  # the same scenario
+    idm, _ = episodes.decode_episode((tmp / "explore-idm" / "episodes" / f"{uid:07d}.rec").read_bytes())
+    log, _ = episodes.decode_episode((tmp / "full" / "episodes" / f"{uid:07d}.rec").read_bytes())
+    np.testing.assert_array_equal(idm["obs.sdc"][0], log["obs.sdc"][0])
+    assert not np.allclose(idm["obs.objects"], log["obs.objects"])
+
+
 def test_run_interrupted_inside_a_round_resumes_to_the_same_result(prepared, monkeypatch):
     """Killed after round 2's training saved its checkpoint but before the
     loop state of round 2 was written: the rerun drops that checkpoint,

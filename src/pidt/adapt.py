@@ -6,8 +6,9 @@ scenarios, shuffled by the seed and cycled) until `adapt.num_scenarios`:
 
 1. every scenario's expert episode (stage `rollout`) goes into D_trans;
 2. from half of num_scenarios on (with adapt.oirl), the current policy also
-   drives each scenario in closed loop (others log playback, conditioned on
-   adapt.explore_target_return) and that episode goes into D_trans too;
+   drives each scenario in closed loop (others: adapt.explore_others, log
+   playback by default; conditioned on adapt.explore_target_return) and that
+   episode goes into D_trans too;
 3. when D_trans holds A = adapt.buffer_transitions transitions, hindsight
    return relabeling moves its episodes into D_traj (FIFO) and clears it;
    with HES, priorities of D_traj's windows (a sample of them, plus the
@@ -311,7 +312,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 parsed = [scenarios[sid] for sid in batch_ids]
                 padded = parsed + [parsed[-1]] * (size - len(parsed))
                 out = expert.expert_episodes(stack_scenarios([x.scenario for x in padded]), p, builder, weights,
-                                             others="playback", policy_labels=a.explore_labels)
+                                             others=a.explore_others, policy_labels=a.explore_labels)
                 for x, ep in zip(parsed, episodes.split_batch(out, len(parsed))):
                     uid = st.next_uid
                     st.next_uid += 1

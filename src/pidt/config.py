@@ -458,6 +458,10 @@ class Adapt(Section):
     # return); "expert" = the expert's action at each visited state (DAgger;
     # with rollout.expert tracking, a correction back to the log).
     explore_labels: Literal["policy", "expert"] = "policy"
+    # The other agents of exploration rollouts: "playback" (the paper trains
+    # against the log) or "idm" (reactive agents, where the overlap penalty
+    # can reach the relabeled returns).
+    explore_others: Literal["playback", "idm"] = "playback"
     # Share of each training batch drawn uniformly from stage one's whole
     # expert data (data/expert), beside D_traj and the HES buffers: stage two
     # keeps the offline data it started from in its replay, as Online DT
