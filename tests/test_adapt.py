@@ -105,17 +105,17 @@ def test_offline_share_draws_stage_one_expert_windows():
     single.offer(np.array([[100, 1]]), np.array([1.0]))
     overall.offer(np.array([[200, 3]]), np.array([1.0]))
     keys, n = adapt.batch_keys(np.random.default_rng(0), traj, single, overall, Hes(ratio=0.25), 16, 80,
-                               offline_ratio=0.5, num_offline=5)
+                               offline_ratio=0.5, offline=adapt.offline_buffer(5))
     assert n == 4 and keys.shape == (16, 2)
     off = keys[keys[:, 0] < 0]
     assert len(off) == 8 and set((-1 - off[:, 0]).tolist()) <= set(range(5))  # episodes 0..4 of data/expert
     assert off[:, 1].min() >= 0 and off[:, 1].max() < 80
     assert set(keys[:4, 0]) <= {0, 1, 2}  # the rest: uniform D_traj windows
     many = adapt.batch_keys(np.random.default_rng(1), traj, single, overall, Hes(enabled=False), 4000, 80,
-                            offline_ratio=1.0, num_offline=5)[0]
+                            offline_ratio=1.0, offline=adapt.offline_buffer(5))[0]
     assert set((-1 - many[:, 0]).tolist()) == set(range(5))  # every expert episode, not only D_traj's
     keys, _ = adapt.batch_keys(np.random.default_rng(0), traj, single, overall, Hes(enabled=False), 16, 80,
-                               offline_ratio=0.0, num_offline=5)
+                               offline_ratio=0.0, offline=adapt.offline_buffer(5))
     assert (keys[:, 0] >= 0).all()
 
 

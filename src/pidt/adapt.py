@@ -117,24 +117,30 @@ def offline_uid(index: int) -> int:
     return -1 - index
 
 
+def offline_buffer(num_episodes: int) -> buffers.TrajectoryBuffer:
+    """Stage one's expert episodes as a trajectory buffer of their offline uids."""
+    buf = buffers.TrajectoryBuffer(num_episodes)
+    buf.extend([offline_uid(i) for i in range(num_episodes)])
+    return buf
+
+
 def batch_keys(rng: np.random.Generator, traj, single, overall, hes, batch_size: int,
-               steps: int, offline_ratio: float = 0.0, num_offline: int = 0) -> tuple[np.ndarray, int]:
+               steps: int, offline_ratio: float = 0.0, offline=None) -> tuple[np.ndarray, int]:
     """(uid, end step) keys [batch_size, 2] of one training batch and how many
     of them come from the HES buffers: with hes.enabled (and both buffers
     holding windows), round(hes.ratio * batch_size) windows, half from
     D_single and half from D_overall (each by priority); with offline_ratio,
     round(offline_ratio * batch_size) windows uniformly over every window of
-    the `num_offline` expert episodes of stage one (uids offline_uid(i));
-    the rest uniformly from D_traj."""
+    `offline` (offline_buffer: stage one's expert episodes); the rest
+    uniformly from D_traj."""
     n_hes = int(round(hes.ratio * batch_size)) if hes.enabled and len(single) and len(overall) else 0
-    n_off = int(round(offline_ratio * batch_size)) if num_offline else 0
+    n_off = int(round(offline_ratio * batch_size)) if offline is not None and offline.uids else 0
     n_one = n_hes // 2
     keys = [traj.sample_windows(rng, batch_size - n_hes - n_off, steps)]
     if n_hes:
         keys += [single.sample(rng, n_one), overall.sample(rng, n_hes - n_one)]
     if n_off:
-        flat = rng.integers(0, num_offline * steps, n_off)
-        keys.append(np.stack([offline_uid(flat // steps), flat % steps], -1))
+        keys.append(offline.sample_windows(rng, n_off, steps))
     return np.concatenate(keys), n_hes
 
 
@@ -223,6 +229,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     store = EpisodeStore(expert_src, run_dir, p.reward.discount)
 
     trans, traj = buffers.TransitionBuffer(a.buffer_transitions), buffers.TrajectoryBuffer(a.traj_capacity)
+    offline = offline_buffer(len(expert_src))
     single, overall = buffers.PriorityBuffer(a.hes.capacity), buffers.PriorityBuffer(a.hes.capacity)
     for buf, s in ((trans, st.trans), (traj, st.traj), (single, st.single), (overall, st.overall)):
         if s:
@@ -281,7 +288,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
         def get_batch(k: int):
             rng = np.random.default_rng([seed, snapshot_seed, k])
             keys, n_hes = batch_keys(rng, traj, single, overall, a.hes, p.train.batch_size, steps,
-                                     a.offline_ratio, len(expert_src))
+                                     a.offline_ratio, offline)
             drawn["windows"] += len(keys)
             drawn["hes"] += n_hes
             drawn["offline"] += int((keys[:, 0] < 0).sum())
