@@ -67,6 +67,7 @@ rollout:                   # expert rollouts (stage rollout)
     lateral: 0.7           # m, sigma of the AR(1) path offset
     speed: 1.0             # m/s (0.3 before: the learner lagged from standstill, docs/model.md s rows)
     correlation: 0.97      # per 0.1 s step
+    speed_fade: 0.0        # m/s: faster offsets x min(1, log speed / speed_fade) near stops; 0 = off (f1: no gain)
     seed: 0
 
 model:                     # Decision Transformer + PHNN (docs/model.md)
@@ -110,7 +111,7 @@ model:                     # Decision Transformer + PHNN (docs/model.md)
     mass: 1.0              # kg; cancels out of the motion (sets the energy unit)
 
 train:                     # AdamW, linear warmup + cosine decay (paper gives none)
-  steps: 1000
+  steps: 2000              # stage one (DT, BC); 1000 before: braking came late, stops 2-4 m past the log (docs/model.md t2)
   batch_size: 32           # sequences per step, global over all devices
   sequence: window         # window (model.context steps, the paper) | episode (whole episode, banded mask)
   action_loss: asinh       # asinh | bounds | yaw_rate (pidt.train.step_action_loss)

@@ -167,3 +167,32 @@ def test_noisy_copies_keep_expert_labels(tmp_path, womd_dir):
         p.rollout.noise, seed=1)))
     assert expert.run_expert_dataset(tmp_path / "scenarios", tmp_path / "other", other)[
         "return_to_go_0"]["per_episode"][1] != man["return_to_go_0"]["per_episode"][1]
+
+
+def test_speed_fade_keeps_sped_up_copies_behind_a_standing_log():
+    """rollout.noise.speed_fade: a faster-than-log speed offset fades with the
+    log's speed. Without it, a sped-up copy of a standing log creeps forward
+    until dv = e_x / time_constant (every label there says "stay"); with it,
+    no copy leaves the stop, and where the log is faster than speed_fade the
+    episodes are unchanged."""
+    import dataclasses
+
+    from pidt.config import from_dict
+    from pidt.sim.scene import straight_road
+
+    standing = straight_road([(0.0, 0.0, 0.0, 4.5, 2.0), (40.0, 3.5, 5.0, 4.5, 2.0)])
+    moving = straight_road([(0.0, 0.0, 8.0, 4.5, 2.0), (40.0, 3.5, 5.0, 4.5, 2.0)])
+    keys = np.stack([expert.noise_key(0, "s", c) for c in range(8)])
+    base = from_dict(Params, {"rollout": {"expert": "tracking", "noise": {"copies": 1, "speed": 1.0,
+                                                                           "lateral": 0.0}}})
+    faded = dataclasses.replace(base, rollout=dataclasses.replace(base.rollout, noise=dataclasses.replace(
+        base.rollout.noise, speed_fade=3.0)))
+
+    def run(scenario, p):
+        return expert.expert_episodes(stack_scenarios([scenario] * 8), p, noise_keys=keys,
+                                      noise_scale=np.ones(8, np.float32))
+
+    ahead = lambda out: out["sdc_xy"][:, :, 0].max(axis=1)  # noqa: E731  (the log stands at x = 0)
+    assert ahead(run(standing, base)).max() > 1.0  # some copy is sped up and creeps past the stop
+    assert ahead(run(standing, faded)).max() < 0.05
+    np.testing.assert_array_equal(run(moving, base)["sdc_xy"], run(moving, faded)["sdc_xy"])

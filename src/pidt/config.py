@@ -241,6 +241,9 @@ class RolloutNoise(Section):
     lateral: float = param(0.7, min=0.0)  # sigma, m
     speed: float = param(1.0, min=0.0)  # sigma, m/s
     correlation: float = param(0.97, min=0.0, lt=1.0)  # AR(1) coefficient per 0.1 s step
+    # m/s: a faster-than-log speed offset is scaled by min(1, log speed /
+    # speed_fade) where the log slows to a stop (pidt.expert.Noise); 0 = off.
+    speed_fade: float = param(0.0, min=0.0)
     seed: int = param(0, min=0)
 
 

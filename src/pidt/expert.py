@@ -72,6 +72,12 @@ class Noise:
     lateral: float = 0.0  # sigma, m
     speed: float = 0.0  # sigma, m/s
     correlation: float = 0.0  # rho per 0.1 s step
+    # m/s; > 0: a faster-than-log speed offset is scaled by min(1, log speed
+    # at t+1 / speed_fade), so it fades out where the log slows to a stop: a
+    # sped-up copy settles dv * time_constant ahead of a standing log, where
+    # every label is "stay" (the expert cannot reverse). Measured no gain
+    # (docs/model.md, row f1); 0 = off, the default.
+    speed_fade: float = 0.0
 
     @property
     def sigma(self):
@@ -123,6 +129,10 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
 
     def expert_output(state, eps):
         if expert == "tracking":
+            if eps is not None and noise.speed_fade > 0:
+                nxt = kinematics_at(state.log_trajectory, jnp.minimum(state.timestep + 1, state.num_steps - 1))
+                fade = jnp.clip(nxt.speed / noise.speed_fade, 0.0, 1.0)
+                eps = eps.at[:, 1].set(jnp.where(eps[:, 1] > 0, eps[:, 1] * fade, eps[:, 1]))
             return agents.tracking_output(state, dynamics, tracking, offset=eps)
         return agents.expert_output(state, dynamics)
 
@@ -229,7 +239,7 @@ def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=No
         ("expert", ro.expert),
         ("tracking", agents.TrackingParams(ro.tracking.lookahead_s, ro.tracking.min_lookahead_m,
                                            ro.tracking.time_constant_s)),
-        ("noise", Noise(ro.noise.lateral, ro.noise.speed, ro.noise.correlation)),
+        ("noise", Noise(ro.noise.lateral, ro.noise.speed, ro.noise.correlation, ro.noise.speed_fade)),
         ("policy_labels", policy_labels),
     )
     if noise_keys is None:
