@@ -111,7 +111,7 @@ model:                     # Decision Transformer + PHNN (docs/model.md)
     mass: 1.0              # kg; cancels out of the motion (sets the energy unit)
 
 train:                     # AdamW, linear warmup + cosine decay (paper gives none)
-  steps: 1000              # stage one (DT, BC); 2000 fits the stops better (docs/model.md t2) but breaks the 45-min budget
+  steps: 1500              # stage one (DT, BC); 1000 stops 2-4 m past the log's stops, 1500 ~ 2000 on dev (docs/model.md t rows)
   batch_size: 32           # sequences per step, global over all devices
   sequence: window         # window (model.context steps, the paper) | episode (whole episode, banded mask)
   action_loss: asinh       # asinh | bounds | yaw_rate (pidt.train.step_action_loss)

@@ -377,8 +377,9 @@ class Train(Section):
     # linear warmup then cosine decay to end_lr_ratio * lr.
     # The training loss flattens by ~300 steps on the embedded data, but
     # closed-loop driving keeps improving (docs/model.md: ADE 7-9 m -> ~3 m
-    # at 1000 steps with ~200 episodes).
-    steps: int = param(1000, min=1)
+    # at 1000 steps with ~200 episodes); 1500 fits where the log stops (dev
+    # row t15: as good as 2000, for a third of the extra time).
+    steps: int = param(1500, min=1)
     # What one batch element is: "window" = `model.context` consecutive steps
     # (the paper's DT training); "episode" = a whole episode as one sequence
     # under the banded causal mask: the same attention pattern as closed loop,
