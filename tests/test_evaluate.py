@@ -270,3 +270,23 @@ def test_route_progress_leaves_out_a_standing_sdc():
     agg = E.aggregate(res)
     assert agg["route_progress_scenarios"] == 1.0
     np.testing.assert_allclose(agg["route_progress"], 100.0 * res["route_progress"][1], rtol=1e-6)
+
+
+def test_one_edge_table_size_per_evaluation(real):
+    """evaluate_scenarios sizes the road-edge table once for its whole list, so
+    batches with different road-edge counts share one compiled program; the
+    larger table of a batch changes none of its results."""
+    from pidt.expert import edge_table_size
+
+    by_size = sorted(real, key=lambda p: edge_table_size(p.scenario.roadgraph_points))
+    small, large = by_size[0], by_size[-1]
+    sizes = [edge_table_size(p.scenario.roadgraph_points) for p in (small, large)]
+    assert sizes[0] < sizes[1]
+    E._compiled.cache_clear()
+    both = E.evaluate_scenarios(E.constant_velocity, None, [small, large], others="playback", batch_size=1,
+                                num_steps=20)
+    assert E._compiled.cache_info().misses == 1  # one program for both batches
+    own = E.evaluate_scenarios(E.constant_velocity, None, [small], others="playback", batch_size=1, num_steps=20)
+    assert E._compiled.cache_info().misses == 2  # the small batch alone: its own, smaller table
+    for k in both:
+        np.testing.assert_array_equal(both[k][:1], own[k], err_msg=k)

@@ -120,11 +120,15 @@ def _compiled(actor_builder: ActorBuilder, others: str, init_steps: int, num_ste
 
 def evaluate_batch(actor_builder: ActorBuilder, policy_params, batch_scenario, *, others: str,
                    init_steps: int = 11, num_steps: int = 80, keep_paths: bool = False,
-                   field_fn: FieldFn | None = None) -> dict:
+                   field_fn: FieldFn | None = None, max_edge_points: int | None = None) -> dict:
     """Per-scenario results (numpy [B]) for one batched Scenario: the paper's
-    metrics, and field_fn's where given (see FieldFn)."""
-    fn = _compiled(actor_builder, others, init_steps, num_steps,
-                   edge_table_size(batch_scenario.roadgraph_points), keep_paths, field_fn is not None)
+    metrics, and field_fn's where given (see FieldFn).  max_edge_points: the
+    road-edge table's static size (default: the batch's own, edge_table_size);
+    a larger table only adds empty chunks, so the results do not change."""
+    if max_edge_points is None:
+        max_edge_points = edge_table_size(batch_scenario.roadgraph_points)
+    fn = _compiled(actor_builder, others, init_steps, num_steps, max_edge_points, keep_paths,
+                   field_fn is not None)
     res, final = fn(batch_scenario, policy_params)
     if field_fn is not None:
         res = {**res, **field_fn(final, {k: res[k] for k in ("offroad", "collision")})}
@@ -137,13 +141,17 @@ def evaluate_scenarios(actor_builder: ActorBuilder, policy_params, parsed: list,
     """Runs every scenario (list of ParsedScenario); returns arrays [num_scenarios]."""
     from pidt.womd.reader import stack_scenarios
 
+    # One road-edge table size for the whole list: each batch's own would
+    # compile the closed-loop program once per distinct size (two on the
+    # default's 64 validation scenarios), per policy and agent kind.
+    max_edge = max(edge_table_size(p.scenario.roadgraph_points) for p in parsed)
     parts = []
     for i in range(0, len(parsed), batch_size):
         chunk = parsed[i:i + batch_size]
         padded = chunk + [chunk[-1]] * (batch_size - len(chunk))
         res = evaluate_batch(actor_builder, policy_params, stack_scenarios([p.scenario for p in padded]),
                              others=others, init_steps=init_steps, num_steps=num_steps, keep_paths=keep_paths,
-                             field_fn=field_fn)
+                             field_fn=field_fn, max_edge_points=max_edge)
         parts.append({k: v[:len(chunk)] for k, v in res.items()})
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
