@@ -80,6 +80,7 @@ stages:
       - stages/train_dt.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/parallel.py
       - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
@@ -130,6 +131,7 @@ stages:
       - stages/adapt.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/parallel.py
       - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
@@ -182,6 +184,7 @@ stages:
       - stages/baselines.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/parallel.py
       - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
@@ -234,6 +237,7 @@ stages:
       - stages/evaluate.py
       - src/pidt/__init__.py
       - src/pidt/config.py
+      - src/pidt/parallel.py
       - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py

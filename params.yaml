@@ -129,6 +129,7 @@ train:                     # AdamW, linear warmup + cosine decay (paper gives no
   prefetch: 2              # batches loaded ahead on a background thread (overlaps the step; same batches); 0 = inline
   episode_cache: 1024      # episodes kept decoded by the window loader (LRU); the default's ~850 fit in ~2.3 GB
   monitor_every: 500       # closed-loop monitor (off-road / failure vs step) every N steps; 0 = off
+  parallel_runs: 2         # runs trained side by side in worker processes, each pinned to its own cores (pidt.parallel); 1 = one after another
 
 policy:                    # closed-loop DT policy
   target_return: 80.0      # initial return-to-go, decreased by each reward
@@ -152,12 +153,14 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
     capacity: 512          # windows in each of D_single / D_overall
     every: 16              # episodes between priority refreshes
     ratio: 0.25            # share of each batch drawn from the HES buffers
+  parallel_runs: 1         # seeds side by side in worker processes (as train.parallel_runs); 1: three seeds on two one-core workers end later
 
 evaluate:                  # closed-loop evaluation (Tables II-III)
   seeds: [0, 1, 2]         # training seeds; results are mean +- std over them
   batch_size: 8            # scenarios per jit(vmap) call
   worst_n: 3               # worst scenarios rendered to reports/worst
   precision: float32       # learned policies' weights: float32 | bfloat16 | int8 (deployed controller)
+  parallel_runs: 2         # policies evaluated side by side in worker processes (as train.parallel_runs)
   field_metrics:           # metrics other benchmarks report, beside the paper's (docs/metrics.md)
     arrival_thresholds: [0.75, 0.8, 0.85, 0.9, 0.95]  # AR_x: progress > x, no off-road, no collision
     moving_speed: 0.5      # m/s: slower counts as stationary (at-fault rule; no TTC for a standing SDC)
@@ -198,6 +201,7 @@ baselines:                 # the other rows of Tables II-III (stage baselines, d
   reward_scale: 0.1        # rewards enter the RL losses scaled (returns stay in the paper's units)
   greedy_every: 4          # iterations between greedy closed-loop checks (learning curves)
   greedy_envs: 16          # training scenarios of those checks (never validation)
+  parallel_runs: 2         # (row, seed) runs side by side in worker processes (as train.parallel_runs)
   checkpoint_every: 8      # iterations between checkpoints of the whole training state
   bins:                    # discrete action spaces (paper: not given), bin centres, ascending
     accel: [-6.0, -2.0, -0.5, 0.0, 0.5, 2.0, 6.0]                       # m/s^2 } bicycle discrete:

@@ -7,17 +7,19 @@ and dvclive curves per round in metrics/adapt/seed-N.
 
 from pathlib import Path
 
-from pidt import adapt
+from pidt import adapt, parallel
 from pidt.stage import stage_main
 
 
 def run(params, args):
-    for seed in params.evaluate.seeds:
-        st = adapt.run_adapt(params, seed, Path(f"models/stage_one/dt/seed-{seed}"),
-                             Path(f"models/stage_two/seed-{seed}"), Path(f"metrics/adapt/seed-{seed}"))
-        last = st.history[-1] if st.history else {}
-        print(f"seed {seed}: {st.round} rounds, {st.train_step} training steps, "
-              f"{len(st.traj.get('uids', []))} episodes in D_traj; last round {last}")
+    jobs = [(params, seed, Path(f"models/stage_one/dt/seed-{seed}"), Path(f"models/stage_two/seed-{seed}"),
+             Path(f"metrics/adapt/seed-{seed}")) for seed in params.evaluate.seeds]
+
+    def report(job, s):
+        print(f"seed {job[1]}: {s['round']} rounds, {s['train_step']} training steps, "
+              f"{s['traj_episodes']} episodes in D_traj; last round {s['last']}", flush=True)
+
+    parallel.run_parallel(adapt.adapt_summary, jobs, params.adapt.parallel_runs, on_result=report)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ resumed after an interruption) and dvclive curves in metrics/train_dt/.
 
 from pathlib import Path
 
-from pidt import runs
+from pidt import parallel, runs
 from pidt.stage import stage_main
 
 OUT = Path("models/stage_one")
@@ -14,12 +14,14 @@ LIVE = Path("metrics/train_dt")
 
 
 def run(params, args):
-    for variant in ("dt", "bc"):
-        for seed in params.evaluate.seeds:
-            name = f"{variant}/seed-{seed}"
-            result = runs.train_stage_one(params, variant, seed, OUT / name, LIVE / f"{variant}-seed-{seed}")
-            print(f"{name}: {result.step} steps, final loss {result.metrics.get('loss', float('nan')):.4f}"
-                  + (f" (resumed from step {result.resumed_from})" if result.resumed_from else ""))
+    jobs = [(params, variant, seed, OUT / f"{variant}/seed-{seed}", LIVE / f"{variant}-seed-{seed}")
+            for variant in ("dt", "bc") for seed in params.evaluate.seeds]
+
+    def report(job, s):
+        print(f"{job[1]}/seed-{job[2]}: {s['step']} steps, final loss {s['loss']:.4f}"
+              + (f" (resumed from step {s['resumed_from']})" if s["resumed_from"] else ""), flush=True)
+
+    parallel.run_parallel(runs.stage_one_summary, jobs, params.train.parallel_runs, on_result=report)
 
 
 if __name__ == "__main__":

@@ -179,6 +179,14 @@ class EpisodeStore:
             self.cache.pop(u, None)
 
 
+def adapt_summary(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: Path) -> dict:
+    """run_adapt's outcome as plain numbers: what a worker process
+    (pidt.parallel) sends back instead of the whole loop state."""
+    st = run_adapt(params, seed, stage_one_dir, run_dir, live_dir)
+    return {"round": st.round, "train_step": st.train_step, "traj_episodes": len(st.traj.get("uids", [])),
+            "last": st.history[-1] if st.history else {}}
+
+
 def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: Path,
               scenario_dir: Path = Path("data/scenarios/train"), expert_dir: Path = runs.EXPERT_DIR,
               stop_after_round: int | None = None) -> LoopState:

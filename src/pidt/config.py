@@ -419,6 +419,12 @@ class Train(Section):
     # (extract.monitor_scenarios) against IDM agents; off-road, collision and
     # failure are logged with dvclive against the training step. 0 = off.
     monitor_every: int = param(200, min=0)
+    # Runs of the stage (each seed of DT and BC) trained side by side in this
+    # many worker processes, each pinned to its own share of the cores
+    # (pidt.parallel: two processes of one core train ~19 % more windows/s
+    # than one of two cores). 1 = one run after another in the stage's own
+    # process. The same value gives the same models.
+    parallel_runs: int = param(1, min=1)
 
 
 @dataclass(frozen=True)
@@ -474,6 +480,9 @@ class Adapt(Section):
     # (docs/model.md, o rows).
     offline_ratio: float = param(0.5, min=0.0, max=1.0)
     hes: Hes = field(default_factory=Hes)
+    # Seeds run side by side in this many worker processes, each pinned to
+    # its own cores (pidt.parallel, as train.parallel_runs); 1 = one after another.
+    parallel_runs: int = param(1, min=1)
 
     def _validate(self, prefix: str) -> None:
         if self.hes.enabled and self.offline_ratio + self.hes.ratio > 1.0:
@@ -596,6 +605,10 @@ class Evaluate(Section):
     # trained, or the packed bfloat16 / int8 copies the batch-1 controller
     # deploys (pidt.policy.Controller), to see their closed-loop effect.
     precision: Literal["float32", "bfloat16", "int8"] = "float32"
+    # Policies evaluated side by side in this many worker processes (one job
+    # per policy: its seeds, both agent kinds), each pinned to its own cores
+    # (pidt.parallel, as train.parallel_runs); 1 = one after another.
+    parallel_runs: int = param(1, min=1)
     # The metrics other benchmarks report, beside the paper's (reports/benchmark.md).
     field_metrics: FieldMetrics = field(default_factory=FieldMetrics)
 
@@ -712,6 +725,9 @@ class Baselines(Section):
     greedy_every: int = param(4, min=1)  # iterations between greedy closed-loop checks (learning curves)
     greedy_envs: int = param(16, min=1)  # training scenarios of those checks (fixed, not validation)
     checkpoint_every: int = param(8, min=1)  # iterations (BC rows: steps / 100) between checkpoints
+    # (row, seed) runs side by side in this many worker processes, each pinned
+    # to its own cores (pidt.parallel, as train.parallel_runs); 1 = one after another.
+    parallel_runs: int = param(1, min=1)
     bins: Bins = field(default_factory=Bins)
     bc: BaselineBC = field(default_factory=BaselineBC)
     dqn: BaselineDQN = field(default_factory=BaselineDQN)

@@ -6,8 +6,11 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
 import io
 import json
+import logging
+import time
 from pathlib import Path
 
 import numpy as np
@@ -18,38 +21,55 @@ from pidt.io import atomic_dir, atomic_write
 from pidt.scenario_store import read_scenario_dir
 
 OTHERS = ("idm", "playback")
+log = logging.getLogger(__name__)
 
 
-def policies(params, models: Path):
-    """(name, label, [(seed, builder, weights)]) for every policy of the run."""
+def policies(params, models: Path, names=None):
+    """(name, label, [(seed, builder, weights)]) for every policy of the run
+    (or those in `names`, loading only them)."""
     from pidt import adapt, closed_loop
     from pidt.train import restore_model
 
-    out = [("log_expert", "Log expert (bicycle inverse)", [(None, E.log_expert, None)]),
-           ("constant_velocity", "Constant velocity", [(None, E.constant_velocity, None)])]
+    want = (lambda name: True) if names is None else (lambda name: name in names)
+    out = [row for row in (("log_expert", "Log expert (bicycle inverse)", [(None, E.log_expert, None)]),
+                           ("constant_velocity", "Constant velocity", [(None, E.constant_velocity, None)]))
+           if want(row[0])]
     for name, label, variant in (("bc", "BC (no return-to-go)", "bc"), ("dt", "DT (stage one)", "dt")):
+        if not want(name):
+            continue
         seeds = []
         for seed in params.evaluate.seeds:
             p = runs.stage_one_params(params, variant, seed)
             net = restore_model(models / "stage_one" / variant / f"seed-{seed}" / "checkpoints", p)
             seeds.append((seed, *closed_loop.dt_policy(net, p, precision=params.evaluate.precision)))
         out.append((name, label, seeds))
-    seeds = []
-    for seed in params.evaluate.seeds:
-        p = adapt.stage_two_params(params, seed)
-        net = restore_model(models / "stage_two" / f"seed-{seed}" / "checkpoints", p)
-        seeds.append((seed, *closed_loop.dt_policy(net, p, precision=params.evaluate.precision)))
-    label = report.ablation_name(params.adapt)
-    if params.adapt.phnn and not params.policy.refine:
-        label += " (PHNN trained, actions not refined: policy.refine false)"
-    if params.adapt.offline_ratio:
-        label += f" [{params.adapt.offline_ratio:g} of each batch from stage one's data: adapt.offline_ratio]"
-    out.append(("pidt", label, seeds))
+    if want("pidt"):
+        seeds = []
+        for seed in params.evaluate.seeds:
+            p = adapt.stage_two_params(params, seed)
+            net = restore_model(models / "stage_two" / f"seed-{seed}" / "checkpoints", p)
+            seeds.append((seed, *closed_loop.dt_policy(net, p, precision=params.evaluate.precision)))
+        label = report.ablation_name(params.adapt)
+        if params.adapt.phnn and not params.policy.refine:
+            label += " (PHNN trained, actions not refined: policy.refine false)"
+        if params.adapt.offline_ratio:
+            label += f" [{params.adapt.offline_ratio:g} of each batch from stage one's data: adapt.offline_ratio]"
+        out.append(("pidt", label, seeds))
     if params.baselines.rows:  # the other rows of Tables II-III and their random references
         from pidt.baselines.run import evaluation_policies
 
-        out.extend(evaluation_policies(params, models / "baselines"))
+        out.extend(evaluation_policies(params, models / "baselines", names))
     return out
+
+
+def policy_names(params) -> list[str]:
+    """The names `policies` lists, in its order, without loading any model."""
+    names = ["log_expert", "constant_velocity", "bc", "dt", "pidt"]
+    if params.baselines.rows:
+        from pidt.baselines.run import evaluation_names
+
+        names += evaluation_names(params)
+    return names
 
 
 def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, reports_dir: Path,
@@ -61,29 +81,28 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
     pols: the policies as `policies` lists them (default: every policy of the run, from `models`);
     the worst scenarios are those of policy "pidt" vs IDM, first seed; source: where the
     scenarios came from, for the report (default: data.womd.validation)."""
-    from tqdm import tqdm
-
-    from pidt.fieldmetrics.evaluation import aggregate_by_intention, field_fn as make_field_fn
+    from pidt.fieldmetrics.evaluation import aggregate_by_intention
 
     parsed = list(read_scenario_dir(scenario_dir))
     ids = [p.scenario_id for p in parsed]
-    pols = policies(params, models) if pols is None else pols
     sim = params.sim
-    field_fn = make_field_fn(params.evaluate.field_metrics, sim.init_steps)
+    if pols is None and params.evaluate.parallel_runs > 1:  # one job per policy, side by side
+        from pidt import parallel
+
+        names = policy_names(params)
+        jobs = [(params, models, name, scenario_dir) for name in names]
+        runs_by_policy = parallel.run_parallel(policy_runs, jobs, params.evaluate.parallel_runs)
+    else:
+        pols = policies(params, models) if pols is None else pols
+        runs_by_policy = [_policy_runs(params, pol, parsed) for pol in pols]
     results = {o: {} for o in OTHERS}
     rows, labels, worst_source, scenario_info = [], {}, None, None
-    bar = tqdm(total=sum(len(s) for _, _, s in pols) * len(OTHERS), desc="evaluate", unit="run", disable=None)
-    for name, label, seeds in pols:
+    for name, label, by_kind in runs_by_policy:
         labels[name] = label
         for others in OTHERS:
             per_seed, per_seed_class = [], []
-            for seed, builder, weights in seeds:
-                keep = name == "pidt" and others == "idm" and seed == seeds[0][0]
-                res = E.evaluate_scenarios(builder, weights, parsed, others=others,
-                                           batch_size=params.evaluate.batch_size, init_steps=sim.init_steps,
-                                           num_steps=sim.rollout_steps, keep_paths=keep,
-                                           field_fn=field_fn)
-                if keep:
+            for seed, res in by_kind[others]:
+                if name == "pidt" and others == "idm" and "sdc_xy" in res:
                     worst_source = res
                 per_seed.append(E.aggregate(res))
                 per_seed_class.append(aggregate_by_intention(res))
@@ -93,10 +112,8 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
                     rows.append({"policy": name, "seed": "" if seed is None else seed, "others": others,
                                  "scenario_id": sid, "intention": scenario_info["intention"][i],
                                  **{k: float(res[k][i]) for k in keys}})
-                bar.update()
             results[others][name] = E.mean_std(per_seed)
             results[others][name]["by_intention"] = by_intention(per_seed_class)
-    bar.close()
 
     # Everything is written before anything is replaced: the metrics go last,
     # inside the reports' atomic block, so a failed write (disk full) leaves
@@ -128,6 +145,44 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
                 json.dump(results[others], f, indent=2, sort_keys=True)
                 f.write("\n")
     return results
+
+
+@functools.lru_cache(maxsize=4)
+def _field_fn(cfg, init_steps: int):
+    """One jitted field-metrics function per process, shared by every policy
+    (a new one would compile again)."""
+    from pidt.fieldmetrics.evaluation import field_fn
+
+    return field_fn(cfg, init_steps)
+
+
+def _policy_runs(params, pol, parsed) -> tuple:
+    """(name, label, {others: [(seed, per-scenario results)]}) of one policy
+    as `policies` lists it; the paths of the first seed of "pidt" vs IDM are
+    kept (the worst scenarios' renders)."""
+    name, label, seeds = pol
+    sim = params.sim
+    field_fn = _field_fn(params.evaluate.field_metrics, sim.init_steps)
+    t0 = time.perf_counter()
+    by_kind = {}
+    for others in OTHERS:
+        by_kind[others] = []
+        for seed, builder, weights in seeds:
+            keep = name == "pidt" and others == "idm" and seed == seeds[0][0]
+            by_kind[others].append((seed, E.evaluate_scenarios(
+                builder, weights, parsed, others=others, batch_size=params.evaluate.batch_size,
+                init_steps=sim.init_steps, num_steps=sim.rollout_steps, keep_paths=keep, field_fn=field_fn)))
+    log.info("evaluate %s: %d seed(s) x %s on %d scenarios, %.1f s", name, len(seeds), " and ".join(OTHERS),
+             len(parsed), time.perf_counter() - t0)
+    return name, label, by_kind
+
+
+def policy_runs(params, models: Path, name: str, scenario_dir: Path) -> tuple:
+    """_policy_runs of the policy `name`, loading only its models and the
+    scenarios: one job of a worker process (pidt.parallel)."""
+    parsed = list(read_scenario_dir(scenario_dir))
+    (pol,) = policies(params, models, names={name})
+    return _policy_runs(params, pol, parsed)
 
 
 def _scenario_info(res: dict) -> dict:

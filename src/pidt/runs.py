@@ -300,3 +300,11 @@ def train_stage_one(params, variant: str, seed: int, run_dir: Path, live_dir: Pa
     finally:
         loader.close()
     return result
+
+
+def stage_one_summary(params, variant: str, seed: int, run_dir: Path, live_dir: Path) -> dict:
+    """train_stage_one's outcome as plain numbers: what a worker process
+    (pidt.parallel) sends back instead of the trained network."""
+    result = train_stage_one(params, variant, seed, Path(run_dir), Path(live_dir))
+    return {"step": result.step, "loss": float(result.metrics.get("loss", float("nan"))),
+            "resumed_from": result.resumed_from}

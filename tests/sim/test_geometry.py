@@ -59,6 +59,23 @@ def test_lookahead_matches_translated_boxes():
     assert fast.any() and not fast[1:].all()
 
 
+def test_first_hit_is_the_first_overlapping_translated_copy():
+    """lookahead_first_hit (one pass, bounds on the distance) against the
+    per-distance table of lookahead_overlap: the same first index per pair,
+    on random boxes of which many hit at some distance and many at none."""
+    rng = np.random.default_rng(1)
+    n = 40
+    x, y = rng.uniform(-15, 15, n), rng.uniform(-15, 15, n)
+    yaw, l, w = rng.uniform(-np.pi, np.pi, n), rng.uniform(1, 5, n), rng.uniform(1, 2.5, n)
+    yaw[:5] = 0.0  # axis-aligned pairs: headings with a zero component in the other's frame
+    corners, yaw_j = _boxes(list(zip(x, y, yaw, l, w)))
+    table = np.asarray(geometry.lookahead_overlap(corners, yaw_j, jnp.arange(11, dtype=jnp.float32) * 0.5))
+    expected = np.where(table.any(0), table.argmax(0), 11)
+    got = np.asarray(geometry.lookahead_first_hit(geometry.lookahead_prepare(corners, yaw_j), 0.5, 11))
+    np.testing.assert_array_equal(got, expected)
+    assert (expected == 0).any() and ((expected > 0) & (expected < 11)).sum() > 20 and (expected == 11).any()
+
+
 def test_wrap_angle():
     a = jnp.array([np.pi, -np.pi, 3 * np.pi, 0.5])
     np.testing.assert_allclose(geometry.wrap_angle(a), [-np.pi, -np.pi, -np.pi, 0.5], atol=1e-6)

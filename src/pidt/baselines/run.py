@@ -206,30 +206,47 @@ def write_curves(row: Row, seeds, live_root: Path, out_dir: Path) -> None:
 
 def run_baselines(params, models: Path = MODELS, live_root: Path = LIVE, scenario_dir: Path = SCENARIOS,
                   expert_dir: Path = runs.EXPERT_DIR) -> list[dict]:
-    """Every (row, seed) of baselines.rows x evaluate.seeds, then the curves."""
-    from pidt.baselines.trainers import Context
+    """Every (row, seed) of baselines.rows x evaluate.seeds (side by side in
+    baselines.parallel_runs worker processes), then the curves."""
+    from pidt import parallel
 
     rows = selected(params)
     for d in (models, live_root):  # the stage's outputs exist even with no rows selected
         Path(d).mkdir(parents=True, exist_ok=True)
-    ctx = Context(params, scenario_dir, expert_dir)
     data = {"data": runs.data_fingerprint(scenario_dir), "expert": runs.data_fingerprint(expert_dir)}
-    out = []
+    jobs = [(params, row.name, seed, Path(models) / row.name / f"seed-{seed}",
+             Path(live_root) / row.name / f"seed-{seed}", scenario_dir, expert_dir, data)
+            for row in rows for seed in params.evaluate.seeds]
+
+    def report(job, s):
+        log.info("baselines %s seed %d: %s", job[1], job[2], {k: s[k] for k in ("env_steps", "gradient_steps", "wall_s")})
+
+    out = parallel.run_parallel(_row_job, jobs, params.baselines.parallel_runs, on_result=report)
     for row in rows:
-        for seed in params.evaluate.seeds:
-            s = run_row(params, row, seed, ctx, Path(models) / row.name / f"seed-{seed}",
-                        Path(live_root) / row.name / f"seed-{seed}", data)
-            log.info("baselines %s seed %d: %s", row.name, seed,
-                     {k: s[k] for k in ("env_steps", "gradient_steps", "wall_s")})
-            out.append(s)
         write_curves(row, params.evaluate.seeds, live_root, Path(live_root) / "curves")
     return out
 
 
-def evaluation_policies(params, models: Path = MODELS) -> list:
+_CONTEXT: dict = {}  # this process's one Context (its pools and compiled envs), kept between its jobs
+
+
+def _row_job(params, row_name: str, seed: int, run_dir: Path, live_dir: Path, scenario_dir: Path,
+             expert_dir: Path, data: dict) -> dict:
+    """run_row by the row's name, with this process's shared Context (a
+    module-level function: pidt.parallel pickles it by name)."""
+    from pidt.baselines.trainers import Context
+
+    key = (params, str(scenario_dir), str(expert_dir))
+    if _CONTEXT.get("key") != key:
+        _CONTEXT.update(key=key, ctx=Context(params, scenario_dir, expert_dir))
+    ctx = _CONTEXT["ctx"]
+    return run_row(params, ROWS[row_name], seed, ctx, run_dir, live_dir, data)
+
+
+def evaluation_policies(params, models: Path = MODELS, names=None) -> list:
     """(name, label, [(seed, builder, weights)]) of every selected row and the
-    uniform-random references of the RL rows' action spaces, as
-    pidt.pipeline_eval.policies lists them."""
+    uniform-random references of the RL rows' action spaces (or of those in
+    `names`, loading only them), as pidt.pipeline_eval.policies lists them."""
     from pidt.baselines.policy import RandomPolicy
     from pidt.baselines.rows import RANDOM_REFERENCES
     from pidt.baselines.trainers import policy_builder
@@ -238,6 +255,8 @@ def evaluation_policies(params, models: Path = MODELS) -> list:
     out = []
     rows = selected(params)
     for row in rows:
+        if names is not None and row.name not in names:
+            continue
         seeds = []
         for seed in params.evaluate.seeds:
             builder, like = policy_builder(row, runs.with_seed(params, seed), seed)
@@ -246,13 +265,26 @@ def evaluation_policies(params, models: Path = MODELS) -> list:
                 raise SystemExit(f"evaluate: {path}: missing (run stages/baselines.py first)")
             seeds.append((seed, builder, load_policy(path, like)))
         out.append((row.name, row.label, seeds))
-    spaces = {r.space for r in rows if r.rl}
-    for name, (space, label) in RANDOM_REFERENCES.items():
-        if space in spaces:
+    for name, (space, label) in _random_references(rows).items():
+        if names is None or name in names:
             sp = make_space(space, params.sim.dynamics, params.baselines.bins)
             out.append((name, label, [(seed, RandomPolicy(sp), np.asarray(seed, np.int32))
                                       for seed in params.evaluate.seeds]))
     return out
 
 
-__all__ = ["ROWS", "run_baselines", "evaluation_policies", "run_row", "write_curves"]
+def evaluation_names(params) -> list[str]:
+    """The names evaluation_policies lists, in its order, without loading any policy."""
+    rows = selected(params)
+    return [row.name for row in rows] + list(_random_references(rows))
+
+
+def _random_references(rows) -> dict:
+    """The uniform-random references (name -> (space, label)) of the RL rows' action spaces."""
+    from pidt.baselines.rows import RANDOM_REFERENCES
+
+    spaces = {r.space for r in rows if r.rl}
+    return {name: ref for name, ref in RANDOM_REFERENCES.items() if ref[0] in spaces}
+
+
+__all__ = ["ROWS", "run_baselines", "evaluation_policies", "evaluation_names", "run_row", "write_curves"]

@@ -221,21 +221,18 @@ def idm_output(state: SimState, controlled, p: IDMParams = IDMParams()) -> Agent
     # Leader: the first of the agent's box and its 10 forward copies (1 m apart)
     # that overlaps another valid object's current box.
     spacing = p.lookahead_distance / p.lookahead_points
-    distances = jnp.arange(p.lookahead_points + 1, dtype=jnp.float32) * spacing  # [K]
+    k_max = p.lookahead_points + 1
     corners = geometry.box_corners(cur.x, cur.y, cur.yaw, length, width)
     prep = geometry.lookahead_prepare(corners, cur.yaw)
     pair_ok = cur.valid[:, None] & cur.valid[None, :] & ~jnp.eye(num, dtype=bool)
-
-    def at_distance(d):  # one lookahead copy: which agents hit something, and the slowest hit
-        hits = geometry.lookahead_overlap_at(prep, d) & pair_ok  # [i, j]
-        return hits.any(axis=-1), jnp.min(jnp.where(hits, speed[None, :], jnp.inf), axis=-1)
-
-    # One distance at a time: the [K, O, O] hit table is never materialised.
-    hit_at, hit_speed = jax.lax.map(at_distance, distances)  # [K, i] each
-    has_leader = hit_at.any(axis=0)
-    first = jnp.argmax(hit_at, axis=0)  # [i]
-    lead_dist = jnp.where(first == 0, 0.1, distances[first])
-    lead_speed = jnp.take_along_axis(hit_speed, first[None, :], axis=0)[0]  # the first hit's slowest object
+    # Each pair's first overlapping copy in one pass (not one pass per copy).
+    first_pair = jnp.where(pair_ok, geometry.lookahead_first_hit(prep, spacing, k_max), float(k_max))  # [i, j]
+    first_f = first_pair.min(axis=-1)
+    has_leader = first_f < k_max
+    first = jnp.minimum(first_f, k_max - 1).astype(jnp.int32)  # [i]
+    lead_dist = jnp.where(first == 0, 0.1, first.astype(jnp.float32) * spacing)
+    # The slowest of the objects the first overlapping copy hits.
+    lead_speed = jnp.min(jnp.where(first_pair == first_f[:, None], speed[None, :], jnp.inf), axis=-1)
     lead_speed = jnp.where(has_leader, lead_speed, 0.0)
 
     dv = speed - lead_speed

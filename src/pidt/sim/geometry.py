@@ -43,9 +43,15 @@ def pairwise_projections(corners, yaw):
     corners [O, 4, 2], yaw [O] -> (lo, hi) each [O_frame, O_box, 2]:
     the extent of box j along the two axes of box i.
     """
-    # proj[i, j, c, :] = corner c of box j rotated into box i's frame.
-    proj = _project(corners[None, :, :, :], yaw[:, None, None])
-    return proj.min(axis=-2), proj.max(axis=-2)
+    # u[c, i, j], v[c, i, j]: corner c of box j rotated into box i's frame (the
+    # arithmetic of _project). The corner axis leads, so the min / max over it
+    # are elementwise over [O, O] planes: 1.7x faster than reducing a trailing
+    # axis of 4 (the IDM lookahead's largest cost), and the same numbers.
+    c, s = jnp.cos(yaw)[:, None], jnp.sin(yaw)[:, None]
+    px, py = corners[..., 0].T[:, None, :], corners[..., 1].T[:, None, :]  # [4, 1, O_box]
+    u = c * px + s * py
+    v = -s * px + c * py
+    return jnp.stack([u.min(axis=0), v.min(axis=0)], axis=-1), jnp.stack([u.max(axis=0), v.max(axis=0)], axis=-1)
 
 
 def pairwise_overlap(corners, yaw):
@@ -99,6 +105,46 @@ def lookahead_overlap(corners, yaw, distances):
     """
     prep = lookahead_prepare(corners, yaw)
     return jax.lax.map(lambda d: lookahead_overlap_at(prep, d), distances)
+
+
+def lookahead_first_hit(prep, spacing: float, num_distances: int):
+    """[O_moved, O_other] float: the first k in 0..num_distances-1 at which box
+    i translated by k * spacing along its heading overlaps the unmoved box j,
+    num_distances where it overlaps at none (`lookahead_overlap` at distances
+    k * spacing, in one pass over the pairs instead of one per distance).
+
+    Each separating-axis condition is linear in the distance d (a translation
+    shifts a projected interval by d times the heading's projection), so
+    each gives d a strict lower or upper bound, or holds for every d or none;
+    the pair overlaps exactly on the open interval between the largest lower
+    and the smallest upper bound, and the first grid point inside it is the
+    first hit.  A grid point that lies on a bound to within rounding may be
+    decided otherwise than by the per-distance test (touching boxes)."""
+    lo, hi, shift = prep["lo"], prep["hi"], prep["shift"]
+    own_lo, own_hi, own_shift = prep["own_lo"], prep["own_hi"], prep["own_shift"]
+    tr = lambda a: jnp.swapaxes(a, 0, 1)  # [frame j, box i] -> [i, j]
+    # (c + d * rate > e) for every condition, each [i, j, axis]: in the moved box's
+    # frame its own interval shifts; in the other box's frame box i's interval does.
+    conds = (
+        (own_hi[:, None], own_shift[:, None], lo),            # moved max > other's min
+        (-own_lo[:, None], -own_shift[:, None], -hi),         # other's max > moved min
+        (tr(hi), tr(shift), own_lo[None]),                    # moved (in j) max > j's min
+        (-tr(lo), -tr(shift), -own_hi[None]),                 # j's max > moved (in j) min
+    )
+    lower = jnp.full(lo.shape[:2], -jnp.inf)
+    upper = jnp.full(lo.shape[:2], jnp.inf)
+    never = jnp.zeros(lo.shape[:2], bool)
+    for c, rate, e in conds:
+        for a in range(2):  # axis by axis: elementwise over [i, j], no reduction over a trailing 2
+            ca, ra, ea = (jnp.broadcast_to(v[..., a], lo.shape[:2]) for v in (c, rate, e))
+            gap = ea - ca  # the condition is d * rate > gap
+            bound = gap / jnp.where(ra == 0, 1.0, ra)
+            lower = jnp.maximum(lower, jnp.where(ra > 0, bound, -jnp.inf))
+            upper = jnp.minimum(upper, jnp.where(ra < 0, bound, jnp.inf))
+            never = never | ((ra == 0) & (gap >= 0))
+    first = jnp.clip(jnp.floor(lower / spacing) + 1.0, 0.0, float(num_distances))  # first grid point above
+    hit = (first < num_distances) & (first * spacing < upper) & ~never
+    return jnp.where(hit, first, float(num_distances))
 
 
 def one_vs_all_overlap(corners, yaw, i):

@@ -1,0 +1,78 @@
+"""A stage's independent runs side by side, in worker processes pinned to their own cores.
+
+XLA:CPU runs one program over every core it sees but keeps them only partly
+busy: the tiny model's matmuls are small, the closed-loop simulator steps one
+short timestep after another, and compilation is single-threaded.  On the
+2-core machine two processes pinned to one core each train ~19 % more windows
+per second than one process on both (benchmarks/train_throughput.py under
+`taskset`: 207 + 208 against 349), and compile two programs at once.
+
+Each run (one seed of one training stage) is a pure function of its params and
+seed that writes only its own folder and resumes from its own checkpoint, so
+the runs need nothing from each other.  A run's numbers can depend on how many
+threads XLA gives a reduction, so the number of processes is a parameter of
+the stage that runs them (its runs start over when it changes, pidt.runs),
+and the same value gives the same outputs.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import logging
+import multiprocessing
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+
+def core_groups(processes: int, cores: Sequence[int] | None = None) -> list[list[int]]:
+    """The cores of each worker: the usable cores dealt round-robin, at most one group per core."""
+    cores = sorted(os.sched_getaffinity(0)) if cores is None else list(cores)
+    n = max(1, min(processes, len(cores)))
+    return [cores[i::n] for i in range(n)]
+
+
+def _pin(slots) -> None:
+    """Worker initializer: take one core group, before jax starts its CPU client (its
+    thread pool has as many threads as the process may use cores), and log as the
+    stage does (a spawned worker starts without the stage's logging setup)."""
+    os.sched_setaffinity(0, slots.get())
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", force=True)
+    for noisy in ("jax._src.xla_bridge", "absl"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+
+
+def run_parallel(fn: Callable[..., Any], jobs: Sequence[tuple], processes: int,
+                 on_result: Callable[[tuple, Any], None] | None = None) -> list:
+    """[fn(*job) for job in jobs], in that order; with processes > 1 (and more
+    than one job and core) in that many spawned workers, each pinned to its
+    own cores.  fn must be a module-level function (pickled by name) and its
+    results and errors picklable (pidt.errors.PidtError is).  on_result(job,
+    result) is called in job order as results arrive (a stage prints there).
+    A worker's error is raised here, after the other running jobs finish
+    (their checkpoints are kept; a rerun resumes them)."""
+    groups = core_groups(processes)
+    out = []
+    if len(groups) == 1 or len(jobs) <= 1:
+        for job in jobs:
+            out.append(fn(*job))
+            if on_result is not None:
+                on_result(job, out[-1])
+        return out
+    groups = groups[:len(jobs)]
+    ctx = multiprocessing.get_context("spawn")  # jax's threads do not survive fork
+    slots = ctx.Queue()  # handed to each worker as it starts
+    for g in groups:
+        slots.put(g)
+    with cf.ProcessPoolExecutor(len(groups), mp_context=ctx, initializer=_pin, initargs=(slots,)) as pool:
+        futures = [pool.submit(fn, *job) for job in jobs]
+        try:
+            for job, fut in zip(jobs, futures):
+                out.append(fut.result())
+                if on_result is not None:
+                    on_result(job, out[-1])
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+    return out

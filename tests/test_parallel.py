@@ -1,0 +1,55 @@
+"""pidt.parallel: a stage's runs side by side in pinned worker processes."""
+
+import os
+
+import pytest
+
+from pidt.errors import PidtError
+from pidt.parallel import core_groups, run_parallel
+
+
+class BadShard(PidtError):
+    def __init__(self, path, record):  # not (message,): must still come back from a worker
+        super().__init__(f"{path}: record {record}: corrupt")
+
+
+def where(tag):
+    return tag, os.getpid(), sorted(os.sched_getaffinity(0))
+
+
+def fail_on(tag):
+    if tag == "bad":
+        raise BadShard("data/x.tfrecord", 3)
+    return tag
+
+
+def test_core_groups_deal_cores_round_robin_one_group_per_core_at_most():
+    assert core_groups(2, [0, 1, 2]) == [[0, 2], [1]]
+    assert core_groups(4, [0, 1]) == [[0], [1]]
+    assert core_groups(1, [0, 1]) == [[0, 1]]
+
+
+def test_one_process_runs_the_jobs_here_in_order():
+    seen = []
+    out = run_parallel(where, [("a",), ("b",)], 1, on_result=lambda job, r: seen.append(job[0]))
+    assert [r[0] for r in out] == ["a", "b"] == seen
+    assert {r[1] for r in out} == {os.getpid()}
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two usable cores")
+def test_two_processes_pin_each_worker_to_its_own_core_and_keep_job_order():
+    seen = []
+    out = run_parallel(where, [("a",), ("b",), ("c",)], 2, on_result=lambda job, r: seen.append(job[0]))
+    assert [r[0] for r in out] == ["a", "b", "c"] == seen
+    pids = {r[1] for r in out}
+    assert os.getpid() not in pids and len(pids) == 2
+    by_pid = {r[1]: tuple(r[2]) for r in out}
+    groups = list(by_pid.values())
+    assert set(groups[0]).isdisjoint(groups[1])
+    assert sorted(c for g in groups for c in g) == sorted(os.sched_getaffinity(0))
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two usable cores")
+def test_a_workers_error_comes_back_as_itself():
+    with pytest.raises(BadShard, match=r"^data/x.tfrecord: record 3: corrupt$"):
+        run_parallel(fail_on, [("ok",), ("bad",)], 2)
