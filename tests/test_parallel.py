@@ -53,3 +53,18 @@ def test_two_processes_pin_each_worker_to_its_own_core_and_keep_job_order():
 def test_a_workers_error_comes_back_as_itself():
     with pytest.raises(BadShard, match=r"^data/x.tfrecord: record 3: corrupt$"):
         run_parallel(fail_on, [("ok",), ("bad",)], 2)
+
+
+def test_the_number_of_workers_is_part_of_each_runs_fingerprint(repo_root):
+    """A run's numbers depend on its thread count: a finished run trained with
+    another parallel_runs must start over, not be reused."""
+    from pidt import runs
+    from pidt.baselines.rows import ROWS
+    from pidt.baselines.run import row_fingerprint
+    from pidt.config import Params, from_dict
+
+    one = from_dict(Params, {})
+    two = from_dict(Params, {"train": {"parallel_runs": 2}, "baselines": {"parallel_runs": 2}})
+    assert runs.run_fingerprint("train_dt", one, 0, repo_root) != runs.run_fingerprint("train_dt", two, 0, repo_root)
+    fp = lambda p: row_fingerprint(p, ROWS["bc_delta"], 0, {}, repo_root)
+    assert fp(one) != fp(two)

@@ -44,7 +44,10 @@ log = logging.getLogger(__name__)
 MODELS = Path("models/baselines")
 LIVE = Path("metrics/baselines")
 SCENARIOS = Path("data/scenarios/train")
-SHARED_KEYS = ("hidden", "num_envs", "reward_scale", "greedy_every", "greedy_envs", "checkpoint_every", "bins")
+# The shared keys that shape every row's run; parallel_runs among them: a run's numbers
+# depend on how many threads XLA has (pidt.parallel), so another value trains anew.
+SHARED_KEYS = ("hidden", "num_envs", "reward_scale", "greedy_every", "greedy_envs", "checkpoint_every", "bins",
+               "parallel_runs")
 FAMILY_SECTION = {"bc": "bc", "dqn": "dqn", "dqfd": "dqfd", "ppo": "ppo", "sac": "sac"}
 # Curves written per row (the learning evidence): (dvclive metric, file name).
 CURVES = (("train/return", "return"), ("train/failure", "failure"), ("greedy/return", "greedy_return"),
