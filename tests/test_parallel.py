@@ -4,13 +4,11 @@ import os
 
 import pytest
 
-from pidt.errors import PidtError
 from pidt.parallel import core_groups, run_parallel
+from pidt.womd.reader import ScenarioFormatError
 
-
-class BadShard(PidtError):
-    def __init__(self, path, record):  # not (message,): must still come back from a worker
-        super().__init__(f"{path}: record {record}: corrupt")
+# A PidtError whose __init__ takes more than the message: it must still come back from a worker.
+BAD = ("data/x.tfrecord", 3, "state/current/x", "non-finite value nan")
 
 
 def where(tag):
@@ -19,7 +17,7 @@ def where(tag):
 
 def fail_on(tag):
     if tag == "bad":
-        raise BadShard("data/x.tfrecord", 3)
+        raise ScenarioFormatError(*BAD)
     return tag
 
 
@@ -51,8 +49,9 @@ def test_two_processes_pin_each_worker_to_its_own_core_and_keep_job_order():
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two usable cores")
 def test_a_workers_error_comes_back_as_itself():
-    with pytest.raises(BadShard, match=r"^data/x.tfrecord: record 3: corrupt$"):
+    with pytest.raises(ScenarioFormatError) as err:
         run_parallel(fail_on, [("ok",), ("bad",)], 2)
+    assert str(err.value) == str(ScenarioFormatError(*BAD)) and "data/x.tfrecord" in str(err.value)
 
 
 def test_the_number_of_workers_is_part_of_each_runs_fingerprint(repo_root):
