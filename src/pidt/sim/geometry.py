@@ -96,7 +96,9 @@ def lookahead_overlap_at(prep, d):
 
 
 def lookahead_overlap(corners, yaw, distances):
-    """Boxes moved forward along their own heading against the unmoved boxes.
+    """Boxes moved forward along their own heading against the unmoved boxes
+    (the per-distance table: IDM takes each pair's first hit from
+    `lookahead_first_hit`, which tests/sim/test_geometry.py checks against this).
 
     corners [O, 4, 2], yaw [O], distances [K] -> [K, O_moved, O_other] bool:
     box i translated by distances[k] along yaw[i] overlaps box j.  One
