@@ -4,7 +4,7 @@ import os
 
 import pytest
 
-from pidt.parallel import core_groups, run_parallel
+from pidt.parallel import compilation_cache_root, core_groups, run_parallel
 from pidt.womd.reader import ScenarioFormatError
 
 # A PidtError whose __init__ takes more than the message: it must still come back from a worker.
@@ -19,6 +19,19 @@ def fail_on(tag):
     if tag == "bad":
         raise ScenarioFormatError(*BAD)
     return tag
+
+
+def compiled_sum(tag):
+    """A jitted program run in a worker: its output bits and the cache folder jax used."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    def f(x):
+        return jax.lax.fori_loop(0, 20, lambda i, c: jnp.tanh(c @ c.T + i), x).sum()
+
+    out = np.asarray(jax.jit(f)(jnp.linspace(-1.0, 1.0, 64 * 64).reshape(64, 64)))
+    return tag, out.tobytes(), jax.config.jax_compilation_cache_dir
 
 
 def test_core_groups_deal_cores_round_robin_one_group_per_core_at_most():
@@ -67,3 +80,31 @@ def test_the_number_of_workers_is_part_of_each_runs_fingerprint(repo_root):
     assert runs.run_fingerprint("train_dt", one, 0, repo_root) != runs.run_fingerprint("train_dt", two, 0, repo_root)
     fp = lambda p: row_fingerprint(p, ROWS["bc_delta"], 0, {}, repo_root)
     assert fp(one) != fp(two)
+
+
+def test_the_compilation_cache_root_follows_the_environment(monkeypatch):
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.delenv("PIDT_COMPILATION_CACHE", raising=False)
+    assert compilation_cache_root() == ".cache/jax"
+    for off in ("", "off", "0"):
+        monkeypatch.setenv("PIDT_COMPILATION_CACHE", off)
+        assert compilation_cache_root() is None
+    monkeypatch.setenv("PIDT_COMPILATION_CACHE", "/x/pidt")
+    assert compilation_cache_root() == "/x/pidt"
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "/y/jax")  # jax's own variable wins
+    assert compilation_cache_root() == "/y/jax"
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two usable cores")
+def test_workers_share_one_compilation_cache_per_core_count(tmp_path, monkeypatch):
+    """A pinned worker keeps its programs under <root>/1-cores; a second pool
+    loads them from there and computes the same bits."""
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")  # read by the spawned workers
+    first = run_parallel(compiled_sum, [("a",), ("b",)], 2)
+    assert {r[2] for r in first} == {str(tmp_path / "1-cores")}
+    stored = sorted(p.name for p in (tmp_path / "1-cores").iterdir())
+    assert any(name.startswith("jit_f-") for name in stored)
+    again = run_parallel(compiled_sum, [("c",), ("d",)], 2)
+    assert {r[1] for r in first + again} == {first[0][1]}
+    assert sorted(p.name for p in (tmp_path / "1-cores").iterdir()) == stored  # loaded, nothing new compiled

@@ -13,6 +13,12 @@ the runs need nothing from each other.  A run's numbers can depend on how many
 threads XLA gives a reduction, so the number of processes is a parameter of
 the stage that runs them (its runs start over when it changes, pidt.runs),
 and the same value gives the same outputs.
+
+Compiled programs are kept on disk between processes (`use_compilation_cache`):
+the runs of a stage compile the same programs (the seeds of one network, the
+evaluation of each policy against the same agents), and a worker or a later
+stage that meets a program compiled before loads it instead of compiling it
+again.
 """
 
 from __future__ import annotations
@@ -22,7 +28,39 @@ import logging
 import multiprocessing
 import os
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
+
+CACHE_ENV = "PIDT_COMPILATION_CACHE"
+DEFAULT_CACHE = ".cache/jax"  # relative to the working directory: the repository root under dvc
+
+
+def compilation_cache_root() -> str | None:
+    """The folder of the persistent compilation cache, or None (off).
+
+    $JAX_COMPILATION_CACHE_DIR where set (jax's own variable; the tests set it),
+    else $PIDT_COMPILATION_CACHE, default `.cache/jax`; "" or "off" turns it off."""
+    root = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.environ.get(CACHE_ENV, DEFAULT_CACHE)
+    return None if root.strip().lower() in ("", "off", "0") else root
+
+
+def use_compilation_cache(root: str | None) -> str | None:
+    """Keep this process's compiled XLA programs under root/<n>-cores and load
+    them from there (before its first compilation).
+
+    A hit loads the executable a compilation of the same program (jax's key:
+    the program, compile options, jax and XLA versions, devices) stored, so it
+    changes compile time, never numbers.  The folder is split by the number of
+    cores the process may use, because what XLA:CPU does with a program can
+    depend on its thread count: a run pinned to one core never loads a program
+    compiled on two."""
+    if root is None:
+        return None
+    import jax  # here, not at import: a worker pins itself before jax starts
+
+    folder = str(Path(root) / f"{len(os.sched_getaffinity(0))}-cores")
+    jax.config.update("jax_compilation_cache_dir", folder)
+    return folder
 
 
 def core_groups(processes: int, cores: Sequence[int] | None = None) -> list[list[int]]:
@@ -32,11 +70,13 @@ def core_groups(processes: int, cores: Sequence[int] | None = None) -> list[list
     return [cores[i::n] for i in range(n)]
 
 
-def _pin(slots) -> None:
+def _pin(slots, cache_root) -> None:
     """Worker initializer: take one core group, before jax starts its CPU client (its
-    thread pool has as many threads as the process may use cores), and log as the
-    stage does (a spawned worker starts without the stage's logging setup)."""
+    thread pool has as many threads as the process may use cores), use the stage's
+    compilation cache, and log as the stage does (a spawned worker starts without
+    the stage's logging setup)."""
     os.sched_setaffinity(0, slots.get())
+    use_compilation_cache(cache_root)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", force=True)
     for noisy in ("jax._src.xla_bridge", "absl"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
@@ -64,7 +104,8 @@ def run_parallel(fn: Callable[..., Any], jobs: Sequence[tuple], processes: int,
     slots = ctx.Queue()  # handed to each worker as it starts
     for g in groups:
         slots.put(g)
-    with cf.ProcessPoolExecutor(len(groups), mp_context=ctx, initializer=_pin, initargs=(slots,)) as pool:
+    with cf.ProcessPoolExecutor(len(groups), mp_context=ctx, initializer=_pin,
+                                initargs=(slots, compilation_cache_root())) as pool:
         futures = [pool.submit(fn, *job) for job in jobs]
         try:
             for job, fut in zip(jobs, futures):

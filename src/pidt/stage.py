@@ -37,6 +37,7 @@ from typing import Any
 
 from pidt.config import ConfigError, Params, load_params
 from pidt.errors import PidtError
+from pidt.parallel import compilation_cache_root, use_compilation_cache
 
 RunFn = Callable[[Params, argparse.Namespace], Any]
 
@@ -86,6 +87,8 @@ def stage_main(
     # JAX logs its platform probing (e.g. "Unable to initialize backend 'tpu'") at INFO.
     for noisy in ("jax._src.xla_bridge", "absl"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
+    # Before the stage compiles anything (pidt.parallel: why it is safe).
+    use_compilation_cache(compilation_cache_root())
     undo = None if debug else _quiet_background_errors(parser.prog)
     try:
         _run_reporting_errors(parser, run, params, args, debug)
