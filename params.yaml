@@ -35,6 +35,7 @@ synth:                     # synthetic WOMD-format scenarios (stage synthesize)
   num_validation: 64       # scenarios in data/synth/validation (disjoint generator seeds)
   scenarios_per_file: 8    # records per .tfrecord shard
   seed: 0                  # same seed -> byte-identical files
+  workers: 2               # worker processes over shard files (same bytes for any value)
   num_dev: 0               # data/synth/dev: lever-choosing scenarios, disjoint from train and validation
 
 extract:

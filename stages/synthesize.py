@@ -31,7 +31,7 @@ def run(params, args):
         for split, count in counts.items():
             (tmp / split).mkdir()
             written[split] = synth.write_split(tmp / split, split, count,
-                                               p.scenarios_per_file, p.seed, bar)
+                                               p.scenarios_per_file, p.seed, bar, workers=p.workers)
     for split, files in written.items():
         print(f"{split}: {counts[split]} scenarios in {len(files)} files under {OUT / split}")
 

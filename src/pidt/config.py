@@ -182,6 +182,9 @@ class Synth(Section):
     num_dev: int = param(0, min=0, max=1_000_000_000)
     scenarios_per_file: int = param(8, min=1)
     seed: int = param(0, min=0)
+    # Worker processes over shard files (1 = in-process); the files are the
+    # same bytes for any value (a shard is a pure function of seed and indices).
+    workers: int = param(2, min=1)
 
 
 @dataclass(frozen=True)

@@ -424,24 +424,30 @@ def split_indices(split: str, count: int) -> range:
     return range(start, start + count)
 
 
-def write_split(out_dir, split: str, count: int, per_file: int, seed: int,
-                progress=None) -> list:
-    """Writes `count` scenarios of `split` as `<split>-00000-of-0000N.tfrecord` shards
-    of `per_file` records into out_dir; returns the file paths.  `progress` (e.g. a
-    tqdm bar) gets .update(1) per scenario."""
+def _write_shard(path: str, seed: int, indices: list) -> str:
+    """One shard file of write_split (module level: worker processes pickle it by name)."""
     from pidt.womd.tfrecord import frame
 
+    with open(path, "wb") as f:
+        for i in indices:
+            f.write(frame(generate(seed, i)))
+    return path
+
+
+def write_split(out_dir, split: str, count: int, per_file: int, seed: int,
+                progress=None, workers: int = 1) -> list:
+    """Writes `count` scenarios of `split` as `<split>-00000-of-0000N.tfrecord` shards
+    of `per_file` records into out_dir; returns the file paths.  `progress` (e.g. a
+    tqdm bar) gets .update(n) per shard of n scenarios.  workers > 1: shards are
+    written side by side in that many processes (pidt.parallel); every shard is a
+    pure function of (seed, its indices), so the files are the same bytes."""
     if per_file < 1:
         raise ValueError(f"scenarios_per_file must be >= 1, got {per_file}")
+    from pidt import parallel
+
     indices = list(split_indices(split, count))
     shards = [indices[i:i + per_file] for i in range(0, len(indices), per_file)]
-    paths = []
-    for k, shard in enumerate(shards):
-        path = os.path.join(os.fspath(out_dir), f"{split}-{k:05d}-of-{len(shards):05d}.tfrecord")
-        with open(path, "wb") as f:
-            for i in shard:
-                f.write(frame(generate(seed, i)))
-                if progress is not None:
-                    progress.update(1)
-        paths.append(path)
-    return paths
+    jobs = [(os.path.join(os.fspath(out_dir), f"{split}-{k:05d}-of-{len(shards):05d}.tfrecord"), seed, shard)
+            for k, shard in enumerate(shards)]
+    on_result = None if progress is None else (lambda job, _: progress.update(len(job[2])))
+    return parallel.run_parallel(_write_shard, jobs, workers, on_result=on_result)
