@@ -16,6 +16,7 @@ stages:
       - src/pidt/__init__.py
       - src/pidt/config.py
       - src/pidt/errors.py
+      - src/pidt/parallel.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
@@ -32,6 +33,7 @@ stages:
       - src/pidt/__init__.py
       - src/pidt/config.py
       - src/pidt/errors.py
+      - src/pidt/parallel.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
@@ -53,6 +55,7 @@ stages:
       - src/pidt/__init__.py
       - src/pidt/config.py
       - src/pidt/errors.py
+      - src/pidt/parallel.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
