@@ -1,6 +1,8 @@
 """pidt.parallel: a stage's runs side by side in pinned worker processes."""
 
 import os
+import time
+from pathlib import Path
 
 import pytest
 
@@ -13,6 +15,16 @@ BAD = ("data/x.tfrecord", 3, "state/current/x", "non-finite value nan")
 
 def where(tag):
     return tag, os.getpid(), sorted(os.sched_getaffinity(0))
+
+
+def where_together(tag, folder):
+    """where(tag), once two worker processes have each started a job (a rendezvous in
+    folder), so that one fast worker cannot take every job before the other has started."""
+    Path(folder, str(os.getpid())).touch()
+    deadline = time.monotonic() + 120
+    while len(os.listdir(folder)) < 2 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return where(tag)
 
 
 def fail_on(tag):
@@ -48,9 +60,10 @@ def test_one_process_runs_the_jobs_here_in_order():
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two usable cores")
-def test_two_processes_pin_each_worker_to_its_own_core_and_keep_job_order():
+def test_two_processes_pin_each_worker_to_its_own_core_and_keep_job_order(tmp_path):
     seen = []
-    out = run_parallel(where, [("a",), ("b",), ("c",)], 2, on_result=lambda job, r: seen.append(job[0]))
+    jobs = [(tag, str(tmp_path)) for tag in "abc"]
+    out = run_parallel(where_together, jobs, 2, on_result=lambda job, r: seen.append(job[0]))
     assert [r[0] for r in out] == ["a", "b", "c"] == seen
     pids = {r[1] for r in out}
     assert os.getpid() not in pids and len(pids) == 2
