@@ -4,6 +4,7 @@ kinematically feasible."""
 
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -118,9 +119,9 @@ def test_deterministic_and_splits_disjoint(records, tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     a.mkdir(), b.mkdir()
     fa = synth.write_split(a, "train", 3, 2, seed=5)
-    done = []  # shards written side by side in two worker processes: the same bytes, every scenario counted
-    fb = synth.write_split(b, "train", 3, 2, seed=5, workers=2, progress=type("P", (), {"update": lambda _, n: done.append(n)})())
-    assert sorted(done) == [1, 2]
+    done = []  # shards written side by side in two worker processes: the same bytes, counted in shard order
+    fb = synth.write_split(b, "train", 3, 2, seed=5, workers=2, progress=SimpleNamespace(update=done.append))
+    assert done == [2, 1]
     assert [p.rsplit("/", 1)[1] for p in fa] == ["train-00000-of-00002.tfrecord",
                                                 "train-00001-of-00002.tfrecord"]
     assert all(open(x, "rb").read() == open(y, "rb").read() for x, y in zip(fa, fb))

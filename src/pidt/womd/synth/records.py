@@ -21,6 +21,7 @@ from typing import Iterable
 
 import numpy as np
 
+from pidt import parallel
 from pidt.womd import features as F
 from pidt.womd.synth.curves import Curve, wrap
 from pidt.womd.synth.maps import Map, SIGNAL
@@ -443,8 +444,6 @@ def write_split(out_dir, split: str, count: int, per_file: int, seed: int,
     pure function of (seed, its indices), so the files are the same bytes."""
     if per_file < 1:
         raise ValueError(f"scenarios_per_file must be >= 1, got {per_file}")
-    from pidt import parallel
-
     indices = list(split_indices(split, count))
     shards = [indices[i:i + per_file] for i in range(0, len(indices), per_file)]
     jobs = [(os.path.join(os.fspath(out_dir), f"{split}-{k:05d}-of-{len(shards):05d}.tfrecord"), seed, shard)
