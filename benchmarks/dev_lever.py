@@ -17,7 +17,10 @@ ROW, the baseline row ROW (baselines.rows) is trained instead, by its own algori
 way; --row random_bicycle_discrete (or random_bicycle) scores the uniform-random
 reference of that action space. With --stage-two, stage two (pidt.adapt) is run from the
 pipeline's own stage-one DT (models/stage_one/dt/seed-N) with the overrides, into
-.dev_lever/<tag>/seed-N, and the stage-two policy is scored.
+.dev_lever/<tag>/seed-N, and the stage-two policy is scored. With --pipeline-models
+nothing is trained: the pipeline's own models (models/stage_one/<model.variant>, or
+models/stage_two with --stage-two) are scored under the overrides, which then should
+touch evaluation-only params (policy.*, e.g. -S policy.target_return=expert).
 
 Dev scenarios: the first --dev-count (64) of the synthetic generator's dev range
 (indices disjoint from train and validation), generated once into .dev_lever/dev/;
@@ -110,6 +113,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dev-count", type=int, default=64)
     ap.add_argument("--row", help="a baseline row of baselines.rows (or a random reference) instead of stage one")
     ap.add_argument("--stage-two", action="store_true", help="stage two from models/stage_one/dt instead of stage one")
+    ap.add_argument("--pipeline-models", action="store_true",
+                    help="score the pipeline's own models (models/...) under the overrides; train nothing")
     args = ap.parse_args(argv)
 
     from pidt import evaluate as E
@@ -128,7 +133,10 @@ def main(argv=None) -> int:
     variant = params.model.variant
     per_seed = {"idm": [], "playback": []}
     train_s = []
-    policies = (_baseline_policies(args.row, params, seeds, edir, args.tag) if args.row
+    if args.pipeline_models and args.row:
+        raise SystemExit("dev_lever: --pipeline-models scores stage one or (--stage-two) stage two, not --row")
+    policies = (_pipeline_policies(params, variant, seeds, edir, args.stage_two) if args.pipeline_models
+                else _baseline_policies(args.row, params, seeds, edir, args.tag) if args.row
                 else _stage_two_policies(params, seeds, edir, args.tag) if args.stage_two
                 else _stage_one_policies(params, variant, seeds, edir, args.tag))
     for seed, builder, weights, seconds in policies:
@@ -162,6 +170,23 @@ def _stage_one_policies(params, variant, seeds, edir, tag):
         target = closed_loop.resolve_target_return(p.policy.target_return, edir / "manifest.json")
         builder, weights = closed_loop.dt_policy(net, p, target_return=target, precision=params.evaluate.precision)
         yield seed, builder, weights, seconds
+
+
+def _pipeline_policies(params, variant, seeds, edir, stage_two: bool):
+    """The pipeline's own trained models (the evaluate stage's), built under params."""
+    from pidt import adapt, closed_loop, runs
+    from pidt.train import restore_model
+
+    for seed in seeds:
+        if stage_two:
+            p, ckpt = adapt.stage_two_params(params, seed), Path(f"models/stage_two/seed-{seed}/checkpoints")
+        else:
+            p = runs.stage_one_params(params, variant, seed)
+            ckpt = Path(f"models/stage_one/{variant}/seed-{seed}/checkpoints")
+        net = restore_model(ckpt, p)
+        target = closed_loop.resolve_target_return(p.policy.target_return, edir / "manifest.json")
+        builder, weights = closed_loop.dt_policy(net, p, target_return=target, precision=params.evaluate.precision)
+        yield seed, builder, weights, 0.0
 
 
 def _stage_two_policies(params, seeds, edir, tag):
