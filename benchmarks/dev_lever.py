@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     train_s = []
     if args.pipeline_models and args.row:
         raise SystemExit("dev_lever: --pipeline-models scores stage one or (--stage-two) stage two, not --row")
-    policies = (_pipeline_policies(params, variant, seeds, edir, args.stage_two) if args.pipeline_models
+    policies = (_pipeline_policies(params, variant, seeds, args.stage_two) if args.pipeline_models
                 else _baseline_policies(args.row, params, seeds, edir, args.tag) if args.row
                 else _stage_two_policies(params, seeds, edir, args.tag) if args.stage_two
                 else _stage_one_policies(params, variant, seeds, edir, args.tag))
@@ -172,20 +172,16 @@ def _stage_one_policies(params, variant, seeds, edir, tag):
         yield seed, builder, weights, seconds
 
 
-def _pipeline_policies(params, variant, seeds, edir, stage_two: bool):
-    """The pipeline's own trained models (the evaluate stage's), built under params."""
-    from pidt import adapt, closed_loop, runs
-    from pidt.train import restore_model
+def _pipeline_policies(params, variant, seeds, stage_two: bool):
+    """The pipeline's own trained models, loaded as the evaluate stage loads them (under params)."""
+    import dataclasses
 
-    for seed in seeds:
-        if stage_two:
-            p, ckpt = adapt.stage_two_params(params, seed), Path(f"models/stage_two/seed-{seed}/checkpoints")
-        else:
-            p = runs.stage_one_params(params, variant, seed)
-            ckpt = Path(f"models/stage_one/{variant}/seed-{seed}/checkpoints")
-        net = restore_model(ckpt, p)
-        target = closed_loop.resolve_target_return(p.policy.target_return, edir / "manifest.json")
-        builder, weights = closed_loop.dt_policy(net, p, target_return=target, precision=params.evaluate.precision)
+    from pidt.pipeline_eval import policies
+
+    name = "pidt" if stage_two else variant  # the evaluate stage's names: bc, dt, pidt
+    params = dataclasses.replace(params, evaluate=dataclasses.replace(params.evaluate, seeds=list(seeds)))
+    ((_, _, entries),) = policies(params, Path("models"), names={name})
+    for seed, builder, weights in entries:
         yield seed, builder, weights, 0.0
 
 
