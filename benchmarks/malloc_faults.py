@@ -1,8 +1,8 @@
-"""Page faults and time of the stage-one train step, with pidt's malloc settings
-(pidt.malloc: one arena, no mmap, no trim) and with glibc's defaults.
+"""Page faults and time of the stage-one train step, with the workers' malloc
+tunable (pidt.malloc: glibc.malloc.hugetlb=1) and with glibc's defaults.
 
-Each setting runs in its own process (glibc reads them before the first
-thread starts), pinned to one core as train_dt's workers are, on a random
+Each setting runs in its own process (glibc reads its tunables when a process
+starts), pinned to one core as train_dt's workers are, on a random
 batch of the params' observation shape (pidt.models.synthetic): minor page
 faults, system time and wall time per step over --steps steps after a warm-up,
 and the step's temporary buffer (XLA's memory analysis).
@@ -21,7 +21,6 @@ import sys
 
 
 def measure(params_path: str, steps: int) -> dict:
-    import pidt  # noqa: F401  (first: its malloc settings precede numpy's and jax's threads)
     import resource
     import time
 
@@ -63,8 +62,11 @@ def main() -> None:
         print(json.dumps(measure(args.params, args.steps)))
         return
     out = {}
-    for name, value in (("pidt", ""), ("system", "system")):
-        env = dict(os.environ, PIDT_MALLOC=value)
+    from pidt import malloc
+
+    base = {k: v for k, v in os.environ.items() if k != "GLIBC_TUNABLES"}
+    for name, tunables in (("pidt", malloc.tunables(None)), ("system", None)):
+        env = dict(base, GLIBC_TUNABLES=tunables) if tunables else base
         cmd = ["taskset", "-c", str(args.core), sys.executable, __file__, "--child",
                "--params", args.params, "--steps", str(args.steps)]
         res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)

@@ -1,62 +1,64 @@
-"""pidt.malloc: a freed large block is reused, not faulted in again (glibc only)."""
+"""pidt.malloc: the workers' environment asks glibc for transparent huge pages."""
 
 import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
-# In a fresh interpreter: glibc takes the settings only before threads start.
-# Allocate, touch and free a 64 MB block (past glibc's largest mmap threshold)
-# from a second thread, as XLA's worker threads do.
+from pidt import malloc
+
+# In a fresh interpreter (glibc reads its tunables at start): allocate, touch and
+# free a 64 MB block (past glibc's largest mmap threshold) from a second thread,
+# as XLA's CPU client allocates a program's temporaries; count the page faults.
 PROBE = r"""
 import ctypes, json, resource, threading
-import pidt, pidt.malloc
-
 libc = ctypes.CDLL(None)
 libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, (ctypes.c_size_t,)
 libc.free.argtypes = (ctypes.c_void_p,)
 SIZE = 64 * 2**20
 
-def cycle():  # as XLA's CPU client allocates a program's temporaries (no numpy: it asks for huge pages)
+def cycle():
     block = libc.malloc(SIZE)
     ctypes.memset(block, 1, SIZE)  # every page written
     libc.free(block)
 
-def faults():
-    r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(5):
-        t = threading.Thread(target=cycle); t.start(); t.join()
-    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0
-
-faults()  # the first cycle faults the heap in either way
-print(json.dumps({"configured": pidt.malloc._configured, "faults": faults()}))
+r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(5):
+    t = threading.Thread(target=cycle); t.start(); t.join()
+print(json.dumps({"faults": resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0}))
 """
 
-glibc = pytest.mark.skipif(not sys.platform.startswith("linux") or os.confstr("CS_GNU_LIBC_VERSION") is None,
-                           reason="glibc's mallopt only")
+THP = Path("/sys/kernel/mm/transparent_hugepage/enabled")
+thp = pytest.mark.skipif(not malloc._glibc() or not THP.exists() or "[never]" in THP.read_text(),
+                         reason="glibc with transparent huge pages only")
 
 
-def probe(value: str) -> dict:
-    env = dict(os.environ, PIDT_MALLOC=value)
+def faults(tunables: str | None) -> int:
+    env = {k: v for k, v in os.environ.items() if k != "GLIBC_TUNABLES"}
+    if tunables:
+        env["GLIBC_TUNABLES"] = tunables
     out = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return json.loads(out.stdout.strip().splitlines()[-1])["faults"]
 
 
-@glibc
-def test_freed_block_is_reused_without_page_faults():
-    kept = probe("")
-    system = probe("system")
-    assert kept["configured"] is True and system["configured"] is False
+@thp
+def test_worker_tunables_cut_the_page_faults(monkeypatch):
+    monkeypatch.delenv(malloc.ENV, raising=False)
     pages = 5 * 64 * 2**20 // os.sysconf("SC_PAGE_SIZE")
-    # glibc's default maps each 64 MB block afresh: every page faults again.
-    assert system["faults"] > 0.9 * pages, system
-    assert kept["faults"] < 0.05 * pages, kept
+    assert faults(None) > 0.9 * pages  # glibc's default: each block mapped and faulted in afresh
+    assert faults(malloc.tunables(None)) < 0.05 * pages
 
 
-def test_configure_runs_once():
-    import pidt.malloc
-
-    first = pidt.malloc._configured
-    assert pidt.malloc.configure() is first  # a second call changes nothing
+def test_tunables_keep_the_callers(monkeypatch):
+    monkeypatch.delenv(malloc.ENV, raising=False)
+    if not malloc._glibc():
+        assert malloc.tunables(None) is None
+        return
+    assert malloc.tunables(None) == "glibc.malloc.hugetlb=1"
+    assert malloc.tunables("glibc.malloc.arena_max=2") == "glibc.malloc.arena_max=2:glibc.malloc.hugetlb=1"
+    assert malloc.tunables("glibc.malloc.hugetlb=0") is None  # the caller's choice stands
+    monkeypatch.setenv(malloc.ENV, "system")
+    assert malloc.tunables(None) is None

@@ -12,10 +12,4 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 # gRPC (pulled in by some Google dependencies) logs its own start-up chatter.
 os.environ.setdefault("GRPC_VERBOSITY", "ERROR")
 
-# One malloc arena that keeps what XLA frees: before numpy and jax start
-# threads (pidt.malloc: why; PIDT_MALLOC=system turns it off).
-from pidt import malloc as _malloc  # noqa: E402
-
-_malloc.configure()
-
 __version__ = "0.1.0"

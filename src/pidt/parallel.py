@@ -100,6 +100,9 @@ def run_parallel(fn: Callable[..., Any], jobs: Sequence[tuple], processes: int,
                 on_result(job, out[-1])
         return out
     groups = groups[:len(jobs)]
+    from pidt import malloc
+
+    malloc.worker_environment()  # huge pages for XLA's temporaries in the workers (pidt.malloc)
     ctx = multiprocessing.get_context("spawn")  # jax's threads do not survive fork
     slots = ctx.Queue()  # handed to each worker as it starts
     for g in groups:
