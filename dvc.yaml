@@ -17,6 +17,7 @@ stages:
       - src/pidt/config.py
       - src/pidt/errors.py
       - src/pidt/parallel.py
+      - src/pidt/malloc.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
@@ -34,6 +35,7 @@ stages:
       - src/pidt/config.py
       - src/pidt/errors.py
       - src/pidt/parallel.py
+      - src/pidt/malloc.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
@@ -56,6 +58,7 @@ stages:
       - src/pidt/config.py
       - src/pidt/errors.py
       - src/pidt/parallel.py
+      - src/pidt/malloc.py
       - src/pidt/stage.py
       - src/pidt/io.py
       - src/pidt/datatypes.py
@@ -84,6 +87,7 @@ stages:
       - src/pidt/__init__.py
       - src/pidt/config.py
       - src/pidt/parallel.py
+      - src/pidt/malloc.py
       - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
@@ -135,6 +139,7 @@ stages:
       - src/pidt/__init__.py
       - src/pidt/config.py
       - src/pidt/parallel.py
+      - src/pidt/malloc.py
       - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
@@ -188,6 +193,7 @@ stages:
       - src/pidt/__init__.py
       - src/pidt/config.py
       - src/pidt/parallel.py
+      - src/pidt/malloc.py
       - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
@@ -241,6 +247,7 @@ stages:
       - src/pidt/__init__.py
       - src/pidt/config.py
       - src/pidt/parallel.py
+      - src/pidt/malloc.py
       - src/pidt/errors.py
       - src/pidt/stage.py
       - src/pidt/io.py
