@@ -1,7 +1,8 @@
-"""Page faults and time of the stage-one train step, with the workers' malloc
-tunable (pidt.malloc: glibc.malloc.hugetlb=1) and with glibc's defaults.
+"""Page faults and time of the stage-one train step under each of the workers'
+mallocs (pidt.malloc): PIDT_MALLOC=auto (jemalloc keeping freed pages where
+installed, else glibc's huge pages), hugetlb, and system (glibc's defaults).
 
-Each setting runs in its own process (glibc reads its tunables when a process
+Each setting runs in its own process (the allocator is chosen when a process
 starts), pinned to one core as train_dt's workers are, on a random
 batch of the params' observation shape (pidt.models.synthetic): minor page
 faults, system time and wall time per step over --steps steps after a warm-up,
@@ -9,8 +10,8 @@ and the step's temporary buffer (XLA's memory analysis).
 
     python benchmarks/malloc_faults.py [--params params.yaml] [--steps 30] [--core 0]
 
-Last line: JSON {"pidt": {...}, "system": {...}}, each {"faults_per_step",
-"sys_ms_per_step", "ms_per_step", "temp_mb"}.
+Last line: JSON {"auto": {...}, "hugetlb": {...}, "system": {...}}, each
+{"faults_per_step", "sys_ms_per_step", "ms_per_step", "temp_mb", "malloc"}.
 """
 
 import argparse
@@ -64,13 +65,15 @@ def main() -> None:
     out = {}
     from pidt import malloc
 
-    base = {k: v for k, v in os.environ.items() if k != "GLIBC_TUNABLES"}
-    for name, tunables in (("pidt", malloc.tunables(None)), ("system", None)):
-        env = dict(base, GLIBC_TUNABLES=tunables) if tunables else base
+    base = {k: v for k, v in os.environ.items() if k not in ("GLIBC_TUNABLES", "LD_PRELOAD", "MALLOC_CONF")}
+    for name in ("auto", "hugetlb", "system"):
+        os.environ[malloc.ENV] = name
+        env = dict(base, **malloc.worker_env(base))
         cmd = ["taskset", "-c", str(args.core), sys.executable, __file__, "--child",
                "--params", args.params, "--steps", str(args.steps)]
         res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
         out[name] = json.loads(res.stdout.strip().splitlines()[-1])
+        out[name]["malloc"] = "jemalloc" if "LD_PRELOAD" in env else "glibc hugetlb" if "GLIBC_TUNABLES" in env else "system"
         print(f"{name}: {out[name]}", flush=True)
     print(json.dumps(out))
 

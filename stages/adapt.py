@@ -19,7 +19,9 @@ def run(params, args):
         print(f"seed {job[1]}: {s['round']} rounds, {s['train_step']} training steps, "
               f"{s['traj_episodes']} episodes in D_traj; last round {s['last']}", flush=True)
 
-    parallel.run_parallel(adapt.adapt_summary, jobs, params.adapt.parallel_runs, on_result=report)
+    # in_worker: at parallel_runs 1 the seeds still run in a worker process, whose
+    # malloc keeps XLA's per-step temporaries' pages (pidt.malloc); the same numbers.
+    parallel.run_parallel(adapt.adapt_summary, jobs, params.adapt.parallel_runs, on_result=report, in_worker=True)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""pidt.malloc: the workers' environment asks glibc for transparent huge pages."""
+"""pidt.malloc: the workers' environment gives them a malloc that does not fault in XLA's temporaries afresh."""
 
 import json
 import os
@@ -9,10 +9,11 @@ from pathlib import Path
 import pytest
 
 from pidt import malloc
+from pidt.errors import PidtError
 
 # In a fresh interpreter (glibc reads its tunables at start): allocate, touch and
-# free a 64 MB block (past glibc's largest mmap threshold) from a second thread,
-# as XLA's CPU client allocates a program's temporaries; count the page faults.
+# free a 64 MB block (past glibc's largest mmap threshold) five times from a second
+# thread, as XLA's CPU client allocates a program's temporaries; count the page faults.
 PROBE = r"""
 import ctypes, json, resource, threading
 libc = ctypes.CDLL(None)
@@ -20,14 +21,14 @@ libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, (ctypes.c_size_t,)
 libc.free.argtypes = (ctypes.c_void_p,)
 SIZE = 64 * 2**20
 
-def cycle():
-    block = libc.malloc(SIZE)
-    ctypes.memset(block, 1, SIZE)  # every page written
-    libc.free(block)
+def cycles():
+    for _ in range(5):
+        block = libc.malloc(SIZE)
+        ctypes.memset(block, 1, SIZE)  # every page written
+        libc.free(block)
 
 r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(5):
-    t = threading.Thread(target=cycle); t.start(); t.join()
+t = threading.Thread(target=cycles); t.start(); t.join()
 print(json.dumps({"faults": resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0}))
 """
 
@@ -36,10 +37,14 @@ thp = pytest.mark.skipif(not malloc._glibc() or not THP.exists() or "[never]" in
                          reason="glibc with transparent huge pages only")
 
 
-def faults(tunables: str | None) -> int:
-    env = {k: v for k, v in os.environ.items() if k != "GLIBC_TUNABLES"}
+CLEAN = ("GLIBC_TUNABLES", "LD_PRELOAD", "MALLOC_CONF")
+
+
+def faults(tunables: str | None = None, extra: dict | None = None) -> int:
+    env = {k: v for k, v in os.environ.items() if k not in CLEAN}
     if tunables:
         env["GLIBC_TUNABLES"] = tunables
+    env.update(extra or {})
     out = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])["faults"]
 
@@ -50,6 +55,41 @@ def test_worker_tunables_cut_the_page_faults(monkeypatch):
     pages = 5 * 64 * 2**20 // os.sysconf("SC_PAGE_SIZE")
     assert faults(None) > 0.9 * pages  # glibc's default: each block mapped and faulted in afresh
     assert faults(malloc.tunables(None)) < 0.05 * pages
+
+
+@pytest.mark.skipif(malloc.jemalloc_path() is None, reason="libjemalloc.so.2 not installed")
+def test_worker_jemalloc_keeps_the_freed_pages(monkeypatch):
+    monkeypatch.delenv(malloc.ENV, raising=False)
+    env = malloc.worker_env({})
+    assert set(env) == {"LD_PRELOAD", "MALLOC_CONF"}
+    pages = 5 * 64 * 2**20 // os.sysconf("SC_PAGE_SIZE")
+    # the first block is faulted in once; the four after it reuse its pages
+    assert faults(extra=env) < 0.3 * pages
+    # jemalloc's own default returns a block that large at once: faults as glibc's
+    assert faults(extra={"LD_PRELOAD": env["LD_PRELOAD"]}) > 0.9 * pages
+
+
+def test_worker_env_modes_and_the_callers_choices(monkeypatch):
+    monkeypatch.setenv(malloc.ENV, "system")
+    assert malloc.worker_env({}) == {}
+    monkeypatch.setenv(malloc.ENV, "bogus")
+    with pytest.raises(PidtError, match="PIDT_MALLOC='bogus': expected one of auto, jemalloc, hugetlb, system"):
+        malloc.worker_env({})
+    monkeypatch.setattr(malloc, "jemalloc_path", lambda: "/opt/lib/libjemalloc.so.2")
+    monkeypatch.setenv(malloc.ENV, "auto")
+    assert malloc.worker_env({"LD_PRELOAD": "/x/libother.so"}) == {
+        "LD_PRELOAD": "/opt/lib/libjemalloc.so.2:/x/libother.so", "MALLOC_CONF": malloc.JEMALLOC_CONF}
+    assert malloc.worker_env({"MALLOC_CONF": "narenas:1"}) == {"LD_PRELOAD": "/opt/lib/libjemalloc.so.2"}
+    assert malloc.worker_env({"LD_PRELOAD": "/y/libjemalloc.so.2"}) == {}  # the caller's jemalloc stands
+    monkeypatch.setenv(malloc.ENV, "hugetlb")
+    expected = {"GLIBC_TUNABLES": "glibc.malloc.hugetlb=1"} if malloc._glibc() else {}
+    assert malloc.worker_env({}) == expected
+    monkeypatch.setattr(malloc, "jemalloc_path", lambda: None)
+    monkeypatch.setenv(malloc.ENV, "auto")
+    assert malloc.worker_env({}) == expected  # no jemalloc: glibc's huge pages
+    monkeypatch.setenv(malloc.ENV, "jemalloc")
+    with pytest.raises(PidtError, match="PIDT_MALLOC=jemalloc: libjemalloc.so.2 not found"):
+        malloc.worker_env({})
 
 
 def test_tunables_keep_the_callers(monkeypatch):

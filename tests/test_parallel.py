@@ -59,6 +59,27 @@ def test_one_process_runs_the_jobs_here_in_order():
     assert {r[1] for r in out} == {os.getpid()}
 
 
+def malloc_env(tag):
+    return tag, os.getpid(), sorted(os.sched_getaffinity(0)), {
+        k: os.environ.get(k) for k in ("LD_PRELOAD", "GLIBC_TUNABLES")}
+
+
+def test_in_worker_runs_one_process_in_one_worker_on_every_core(monkeypatch):
+    from pidt import malloc
+
+    monkeypatch.delenv(malloc.ENV, raising=False)
+    for k in ("LD_PRELOAD", "GLIBC_TUNABLES", "MALLOC_CONF"):
+        monkeypatch.delenv(k, raising=False)
+    want = malloc.worker_env({})
+    out = run_parallel(malloc_env, [("a",), ("b",)], 1, in_worker=True)
+    assert [r[0] for r in out] == ["a", "b"]
+    assert len({r[1] for r in out}) == 1 and out[0][1] != os.getpid()  # one worker, not this process
+    assert out[0][2] == sorted(os.sched_getaffinity(0))  # all of this process's cores: the same numbers
+    assert {k: v for k, v in out[0][3].items() if v is not None} == {
+        k: v for k, v in want.items() if k != "MALLOC_CONF"}  # it started with the workers' malloc
+    assert run_parallel(malloc_env, [], 1, in_worker=True) == []
+
+
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two usable cores")
 def test_two_processes_pin_each_worker_to_its_own_core_and_keep_job_order(tmp_path):
     seen = []

@@ -1,30 +1,53 @@
-"""Transparent huge pages for the worker processes' malloc (glibc.malloc.hugetlb=1).
+"""The worker processes' malloc: jemalloc that keeps freed pages, else glibc's huge pages.
 
 XLA:CPU allocates a program's temporaries as one block per execution
 (`compiled.memory_analysis().temp_size_in_bytes`: 106 MB for the stage-one
 train step) and frees it at the end.  glibc serves a block that large from
-a fresh mmap, so every execution faults in and zeroes ~26,000 new 4 KiB
-pages: 34 ms of system time in a 130 ms training step on one core.  With
-glibc's tunable `glibc.malloc.hugetlb=1` malloc asks the kernel for
-transparent huge pages (madvise): 2 MiB pages, ~800 faults per step, the
-step 130 -> 106 ms (benchmarks/malloc_faults.py), the same numbers.
+a fresh mmap (a thread's arena cannot hold it), so every execution faults
+in and zeroes ~26,000 new 4 KiB pages: 37 ms of system time in a 140 ms
+training step on one core (benchmarks/malloc_faults.py).
 
-glibc reads its tunables once, when a process starts, so this cannot change
-the running process: `worker_environment()` puts the tunable into the
-environment that the stage's worker processes (pidt.parallel) start with.
-PIDT_MALLOC=system leaves glibc's defaults.  Tried first and dropped: one
-malloc arena with mmap off (mallopt), which removes the faults as well but
-serialises every thread's malloc on one lock; `dvc repro` took 35:50 against
-34:54 (docs/model.md).
+- jemalloc (the default where libjemalloc.so.2 is installed, Debian's
+  `libjemalloc2`), preloaded with freed pages kept (`JEMALLOC_CONF`): the
+  next execution reuses the same pages, no fault and no zeroing.  The step
+  140 -> 99 ms.  A worker's footprint then stays at its peak; it lives for
+  one stage.
+- glibc's `glibc.malloc.hugetlb=1` (where jemalloc is missing): malloc asks
+  for transparent huge pages, ~800 faults per step, the step 140 -> 114 ms.
+
+Neither changes a number (the allocator hands out memory, not results):
+docs/model.md's m rows compare the outputs.
+
+Both are read when a process starts (LD_PRELOAD by the dynamic loader,
+GLIBC_TUNABLES by glibc), so this cannot change the running process:
+`worker_environment()` puts them into the environment that the stage's
+worker processes (pidt.parallel) start with.  PIDT_MALLOC picks: auto (the
+default: jemalloc if found, else hugetlb), jemalloc, hugetlb, or system
+(the platform's malloc as it is).  What the caller set stands: a
+MALLOC_CONF, a `glibc.malloc.hugetlb` tunable, a jemalloc in LD_PRELOAD.
+Tried first and dropped: one glibc arena with mmap off (mallopt), which
+removes the faults as well but serialises every thread's malloc on one lock
+(`dvc repro` 35:50 against 34:54).
 """
 
 from __future__ import annotations
 
+import ctypes.util
+import glob
 import os
 import sys
 
+from pidt.errors import PidtError
+
 ENV = "PIDT_MALLOC"
+MODES = ("auto", "jemalloc", "hugetlb", "system")
 TUNABLE = "glibc.malloc.hugetlb"
+JEMALLOC = "libjemalloc.so.2"
+# oversize_threshold:0 -- jemalloc gives blocks >= 8 MiB an arena of their own
+# that returns its pages at once (the same fault per execution as glibc);
+# dirty_decay_ms:-1 -- freed pages are kept for reuse, never returned;
+# background_thread:false -- no purging thread beside XLA's.
+JEMALLOC_CONF = "oversize_threshold:0,dirty_decay_ms:-1,muzzy_decay_ms:-1,background_thread:false"
 
 
 def _glibc() -> bool:
@@ -34,10 +57,30 @@ def _glibc() -> bool:
         return False
 
 
+def mode() -> str:
+    value = os.environ.get(ENV, "").strip().lower() or "auto"
+    if value not in MODES:
+        raise PidtError(f"{ENV}={value!r}: expected one of {', '.join(MODES)}")
+    return value
+
+
+def jemalloc_path() -> str | None:
+    """Where libjemalloc.so.2 is (the usual library folders, then ldconfig's cache), or None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    for pattern in (f"/usr/lib/*-linux-gnu/{JEMALLOC}", f"/usr/lib64/{JEMALLOC}", f"/usr/lib/{JEMALLOC}",
+                    f"/usr/local/lib/{JEMALLOC}"):
+        found = sorted(glob.glob(pattern))
+        if found:
+            return found[0]
+    name = ctypes.util.find_library("jemalloc")  # a bare soname: the loader searches for it
+    return name if name == JEMALLOC else None
+
+
 def tunables(current: str | None) -> str | None:
     """GLIBC_TUNABLES with hugetlb=1 added (None: leave it as it is, e.g. the
     caller set hugetlb already, or PIDT_MALLOC=system, or not glibc)."""
-    if os.environ.get(ENV, "").strip().lower() == "system" or not _glibc():
+    if mode() == "system" or not _glibc():
         return None
     parts = [p for p in (current or "").split(":") if p]
     if any(p.split("=")[0] == TUNABLE for p in parts):
@@ -45,8 +88,27 @@ def tunables(current: str | None) -> str | None:
     return ":".join(parts + [f"{TUNABLE}=1"])
 
 
+def worker_env(environ) -> dict[str, str]:
+    """The variables to set for worker processes started from `environ`."""
+    chosen = mode()
+    if chosen == "system":
+        return {}
+    preload = environ.get("LD_PRELOAD", "")
+    if "jemalloc" in preload:
+        return {}  # the caller chose jemalloc (and its settings) already
+    if chosen in ("auto", "jemalloc"):
+        lib = jemalloc_path()
+        if lib is not None:
+            out = {"LD_PRELOAD": f"{lib}:{preload}" if preload else lib}
+            if "MALLOC_CONF" not in environ:
+                out["MALLOC_CONF"] = JEMALLOC_CONF
+            return out
+        if chosen == "jemalloc":
+            raise PidtError(f"{ENV}=jemalloc: {JEMALLOC} not found (Debian/Ubuntu: apt install libjemalloc2)")
+    value = tunables(environ.get("GLIBC_TUNABLES"))
+    return {} if value is None else {"GLIBC_TUNABLES": value}
+
+
 def worker_environment() -> None:
-    """Set GLIBC_TUNABLES for the processes this one starts from now on."""
-    value = tunables(os.environ.get("GLIBC_TUNABLES"))
-    if value is not None:
-        os.environ["GLIBC_TUNABLES"] = value
+    """Set the malloc of the processes this one starts from now on."""
+    os.environ.update(worker_env(os.environ))

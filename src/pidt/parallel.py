@@ -83,26 +83,38 @@ def _pin(slots, cache_root) -> None:
 
 
 def run_parallel(fn: Callable[..., Any], jobs: Sequence[tuple], processes: int,
-                 on_result: Callable[[tuple, Any], None] | None = None) -> list:
+                 on_result: Callable[[tuple, Any], None] | None = None, *, in_worker: bool = False) -> list:
     """[fn(*job) for job in jobs], in that order; with processes > 1 (and more
     than one job and core) in that many spawned workers, each pinned to its
     own cores.  fn must be a module-level function (pickled by name) and its
     results and errors picklable (pidt.errors.PidtError is).  on_result(job,
     result) is called in job order as results arrive (a stage prints there).
     A worker's error is raised here, after the other running jobs finish
-    (their checkpoints are kept; a rerun resumes them)."""
+    (their checkpoints are kept; a rerun resumes them).
+
+    in_worker: where the jobs would run here, run them in one spawned worker
+    on all of this process's cores instead (the same thread count, so the
+    same numbers): a worker starts with the workers' malloc (pidt.malloc),
+    which this process cannot switch to."""
     groups = core_groups(processes)
     out = []
     if len(groups) == 1 or len(jobs) <= 1:
+        if in_worker and jobs:
+            return _run_in_workers(fn, jobs, [sorted(os.sched_getaffinity(0))], on_result)
         for job in jobs:
             out.append(fn(*job))
             if on_result is not None:
                 on_result(job, out[-1])
         return out
-    groups = groups[:len(jobs)]
+    return _run_in_workers(fn, jobs, groups[:len(jobs)], on_result)
+
+
+def _run_in_workers(fn, jobs, groups, on_result) -> list:
+    """run_parallel's jobs in one spawned worker per core group."""
+    out = []
     from pidt import malloc
 
-    malloc.worker_environment()  # huge pages for XLA's temporaries in the workers (pidt.malloc)
+    malloc.worker_environment()  # a malloc that keeps XLA's per-step temporaries' pages (pidt.malloc)
     ctx = multiprocessing.get_context("spawn")  # jax's threads do not survive fork
     slots = ctx.Queue()  # handed to each worker as it starts
     for g in groups:
