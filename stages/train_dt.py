@@ -14,8 +14,10 @@ LIVE = Path("metrics/train_dt")
 
 
 def run(params, args):
+    # Seed-major (dt-0, bc-0, dt-1, ...): the two workers start on different networks, so
+    # no program is compiled twice at once; later seeds load it from the compilation cache.
     jobs = [(params, variant, seed, OUT / f"{variant}/seed-{seed}", LIVE / f"{variant}-seed-{seed}")
-            for variant in ("dt", "bc") for seed in params.evaluate.seeds]
+            for seed in params.evaluate.seeds for variant in ("dt", "bc")]
 
     def report(job, s):
         print(f"{job[1]}/seed-{job[2]}: {s['step']} steps, final loss {s['loss']:.4f}"

@@ -62,6 +62,9 @@ def policies(params, models: Path, names=None):
     return out
 
 
+ONE_SEED = ("log_expert", "constant_velocity")  # references without a trained network
+
+
 def policy_names(params) -> list[str]:
     """The names `policies` lists, in its order, without loading any model."""
     names = ["log_expert", "constant_velocity", "bc", "dt", "pidt"]
@@ -90,8 +93,12 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
         from pidt import parallel
 
         names = policy_names(params)
-        jobs = [(params, models, name, scenario_dir) for name in names]
-        runs_by_policy = parallel.run_parallel(policy_runs, jobs, params.evaluate.parallel_runs)
+        # The one-seed references (no network: ~28 s each, mostly compilation) go
+        # last, where they even out the workers' ends; results in the listed order.
+        order = sorted(range(len(names)), key=lambda i: names[i] in ONE_SEED)
+        done = parallel.run_parallel(policy_runs, [(params, models, names[i], scenario_dir) for i in order],
+                                     params.evaluate.parallel_runs)
+        runs_by_policy = [done[order.index(i)] for i in range(len(names))]
     else:
         pols = policies(params, models) if pols is None else pols
         runs_by_policy = [_policy_runs(params, pol, parsed) for pol in pols]

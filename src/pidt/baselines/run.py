@@ -219,7 +219,10 @@ def run_baselines(params, models: Path = MODELS, live_root: Path = LIVE, scenari
     data = {"data": runs.data_fingerprint(scenario_dir), "expert": runs.data_fingerprint(expert_dir)}
     jobs = [(params, row.name, seed, Path(models) / row.name / f"seed-{seed}",
              Path(live_root) / row.name / f"seed-{seed}", scenario_dir, expert_dir, data)
-            for row in rows for seed in params.evaluate.seeds]
+            # seed-major: a row's first seed compiles its programs while the other worker runs
+            # another row's, and its later seeds load them from the compilation cache (row-major,
+            # seeds 0 and 1 of a row compiled the same programs side by side: ~50 s of the stage)
+            for seed in params.evaluate.seeds for row in rows]
 
     def report(job, s):
         log.info("baselines %s seed %d: %s", job[1], job[2], {k: s[k] for k in ("env_steps", "gradient_steps", "wall_s")})
