@@ -16,8 +16,9 @@ ROW, the baseline row ROW (baselines.rows) is trained instead, by its own algori
 (pidt.baselines, into .dev_lever/<tag>/models), and its greedy policy scored the same
 way; --row random_bicycle_discrete (or random_bicycle) scores the uniform-random
 reference of that action space. With --stage-two, stage two (pidt.adapt) is run from the
-pipeline's own stage-one DT (models/stage_one/dt/seed-N) with the overrides, into
-.dev_lever/<tag>/seed-N, and the stage-two policy is scored. With --pipeline-models
+pipeline's own stage-one DT (models/stage_one/dt/seed-N; --stage-one DIR: DIR/seed-N, e.g.
+an earlier row's .dev_lever/<tag>) with the overrides, into .dev_lever/<tag>/seed-N, and
+the stage-two policy is scored. With --pipeline-models
 nothing is trained: the pipeline's own models (models/stage_one/<model.variant>, or
 models/stage_two with --stage-two) are scored under the overrides, which then should
 touch evaluation-only params (policy.*, e.g. -S policy.target_return=expert).
@@ -113,6 +114,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dev-count", type=int, default=64)
     ap.add_argument("--row", help="a baseline row of baselines.rows (or a random reference) instead of stage one")
     ap.add_argument("--stage-two", action="store_true", help="stage two from models/stage_one/dt instead of stage one")
+    ap.add_argument("--stage-one", metavar="DIR", default="models/stage_one/dt",
+                    help="with --stage-two: the stage-one DT runs (DIR/seed-N) it starts from, e.g. .dev_lever/d0")
     ap.add_argument("--pipeline-models", action="store_true",
                     help="score the pipeline's own models (models/...) under the overrides; train nothing")
     args = ap.parse_args(argv)
@@ -137,7 +140,7 @@ def main(argv=None) -> int:
         raise SystemExit("dev_lever: --pipeline-models scores stage one or (--stage-two) stage two, not --row")
     policies = (_pipeline_policies(params, variant, seeds, args.stage_two) if args.pipeline_models
                 else _baseline_policies(args.row, params, seeds, edir, args.tag) if args.row
-                else _stage_two_policies(params, seeds, edir, args.tag) if args.stage_two
+                else _stage_two_policies(params, seeds, edir, args.tag, Path(args.stage_one)) if args.stage_two
                 else _stage_one_policies(params, variant, seeds, edir, args.tag))
     for seed, builder, weights, seconds in policies:
         train_s.append(seconds)
@@ -185,14 +188,14 @@ def _pipeline_policies(params, variant, seeds, stage_two: bool):
         yield seed, builder, weights, 0.0
 
 
-def _stage_two_policies(params, seeds, edir, tag):
+def _stage_two_policies(params, seeds, edir, tag, stage_one: Path):
     from pidt import adapt, closed_loop
     from pidt.train import restore_model
 
     for seed in seeds:
         run_dir = WORK / tag / f"seed-{seed}"
         t0 = time.time()
-        adapt.run_adapt(params, seed, Path(f"models/stage_one/dt/seed-{seed}"), run_dir, WORK / tag / f"live-{seed}",
+        adapt.run_adapt(params, seed, stage_one / f"seed-{seed}", run_dir, WORK / tag / f"live-{seed}",
                         expert_dir=edir)
         seconds = round(time.time() - t0, 1)
         p = adapt.stage_two_params(params, seed)
