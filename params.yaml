@@ -86,7 +86,7 @@ model:                     # Decision Transformer + PHNN (docs/model.md)
     blocks: 2
     heads: 4
     mlp_ratio: 4
-    dropout: 0.0           # 0.1 (the DT's) under-fits this 170 k-parameter model: 15.1 -> 11.5 % failure vs IDM on dev (docs/model.md d rows)
+    dropout: 0.0           # 0.1 (the DT's) under-fits this 180 k-parameter model: 15.1 -> 11.5 % failure vs IDM on dev (docs/model.md d rows)
     point_width: 16        # per-point roadgraph MLP width (16: the encoder at a third of the cost, docs/model.md)
   small:                   # paper: 384 / 10 / 16, 22.8 M parameters
     width: 384
