@@ -301,8 +301,8 @@ class TinyModel(ModelShape):
     # CPU default: trains in minutes on 2 cores.  point_width 16: the
     # roadgraph MLP at about a third of 32's cost, equal in closed loop on the
     # dev split (docs/model.md, lever r3).  No dropout: at 180 k parameters
-    # and 1500 steps the model under-fits (the stops), and 0.1 costs ~4 pp of
-    # failure vs IDM on the dev split (docs/model.md, lever d0).
+    # and 1500 steps the model under-fits (the stops): 0.1 costs 3.6 pp of
+    # failure vs IDM on 64 dev scenarios, 1.8 on 128 (docs/model.md, lever d0).
     width: int = param(64, min=8)
     blocks: int = param(2, min=1)
     heads: int = param(4, min=1)

@@ -62,12 +62,12 @@ def policies(params, models: Path, names=None):
     return out
 
 
-ONE_SEED = ("log_expert", "constant_velocity")  # references without a trained network
+REFERENCES = ("log_expert", "constant_velocity")  # one seed each: no trained network
 
 
 def policy_names(params) -> list[str]:
     """The names `policies` lists, in its order, without loading any model."""
-    names = ["log_expert", "constant_velocity", "bc", "dt", "pidt"]
+    names = [*REFERENCES, "bc", "dt", "pidt"]
     if params.baselines.rows:
         from pidt.baselines.run import evaluation_names
 
@@ -93,9 +93,9 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
         from pidt import parallel
 
         names = policy_names(params)
-        # The one-seed references (no network: ~28 s each, mostly compilation) go
+        # The one-seed references (no network: 17-18 s each, mostly compilation) go
         # last, where they even out the workers' ends; results in the listed order.
-        order = sorted(range(len(names)), key=lambda i: names[i] in ONE_SEED)
+        order = sorted(range(len(names)), key=lambda i: names[i] in REFERENCES)
         done = parallel.run_parallel(policy_runs, [(params, models, names[i], scenario_dir) for i in order],
                                      params.evaluate.parallel_runs)
         runs_by_policy = [done[order.index(i)] for i in range(len(names))]

@@ -221,7 +221,7 @@ def run_baselines(params, models: Path = MODELS, live_root: Path = LIVE, scenari
              Path(live_root) / row.name / f"seed-{seed}", scenario_dir, expert_dir, data)
             # seed-major: a row's first seed compiles its programs while the other worker runs
             # another row's, and its later seeds load them from the compilation cache (row-major,
-            # seeds 0 and 1 of a row compiled the same programs side by side: ~50 s of the stage)
+            # seeds 0 and 1 of a row compiled the same programs side by side: the stage 9:55 -> 9:23)
             for seed in params.evaluate.seeds for row in rows]
 
     def report(job, s):
