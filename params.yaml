@@ -154,6 +154,8 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
     capacity: 512          # windows in each of D_single / D_overall
     every: 16              # episodes between priority refreshes
     ratio: 0.25            # share of each batch drawn from the HES buffers
+    pool: all              # where refreshes look for high-loss windows: traj (D_traj, the paper) | all (+ stage one's data)
+    priority_steps: executed  # steps that rank a window: all (the paper) | executed (labelled with the executed action; docs/model.md h rows)
   parallel_runs: 1         # seeds side by side in worker processes (as train.parallel_runs); 1: three seeds on two one-core workers end later
 
 evaluate:                  # closed-loop evaluation (Tables II-III)

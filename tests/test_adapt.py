@@ -303,3 +303,30 @@ def test_phnn_is_supervised_only_where_the_label_was_executed():
     out = adapt.phnn_supervised_where_executed({"action": action, "target": target, "future_mask": future_mask})
     np.testing.assert_array_equal(out["future_mask"], [[[True] * 3, [False] * 3]])
     assert out["target"] is target and future_mask.all()  # labels kept, input untouched
+
+
+
+def test_hes_priority_steps_executed_ranks_by_executed_steps_only():
+    """A window whose largest loss is on a noisy-copy correction (label !=
+    executed action): with priority_steps all that loss ranks it, with
+    executed only the executed steps' losses do; padded steps never count."""
+    from types import SimpleNamespace
+
+    action = np.zeros((1, 4, 2), np.float32)
+    target = action.copy()
+    target[0, 2] = [-3.0, 0.1]  # a correction back to the log
+    win = SimpleNamespace(mask=np.array([[False, True, True, True]]), target=target, action=action)
+    loss = np.array([[9.0, 1.0, 5.0, 2.0]])
+    assert buffers.window_priorities(loss, adapt.ranked_steps(win, "all")) == (5.0, 8.0)
+    assert buffers.window_priorities(loss, adapt.ranked_steps(win, "executed")) == (2.0, 3.0)
+
+
+def test_hes_pool_all_offers_stage_one_windows(prepared):
+    """adapt.hes.pool all (the default): stage one's expert windows (negative
+    uids) compete for the HES buffers beside D_traj's; traj (the paper)
+    offers D_traj's only."""
+    for buf in ("single", "overall"):
+        uids = [u for u, _ in _full(prepared)[buf]["keys"]]
+        assert len(uids) == 64 and any(u < 0 for u in uids) and any(u >= 0 for u in uids)
+    st = _run(prepared, "hes-traj", params=_params(hes={"capacity": 64, "every": 8, "ratio": 0.5, "pool": "traj"}))
+    assert len(st.single.get("keys", [])) == 64 and all(u >= 0 for u, _ in st.single["keys"] + st.overall["keys"])

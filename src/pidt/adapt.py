@@ -80,6 +80,21 @@ def rounds(params) -> list[tuple[int, int]]:
 LABEL_TOLERANCE = np.array([1e-3, 1e-4], np.float32)  # (m/s^2, 1/m): a label equal to the executed action
 
 
+def executed_label(target: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """[...] true where a step's label is the action that was executed."""
+    return np.all(np.abs(target - action) <= LABEL_TOLERANCE, -1)
+
+
+def ranked_steps(win, priority_steps: str) -> np.ndarray:
+    """[W, C] the steps whose action loss ranks a window in HES
+    (adapt.hes.priority_steps): every real step, or only those labelled with
+    the executed action."""
+    mask = np.asarray(win.mask)
+    if priority_steps == "executed":
+        mask = mask & executed_label(np.asarray(win.target), np.asarray(win.action))
+    return mask
+
+
 def phnn_supervised_where_executed(batch: dict) -> dict:
     """The PHNN is fed the DT's prediction of the label (`target`) and
     supervised with the motion that followed the executed `action`. Where the
@@ -88,7 +103,7 @@ def phnn_supervised_where_executed(batch: dict) -> dict:
     the refined action would steer back onto the drift (measured: 100 %
     off-road, docs/stage_two.md), so those steps leave its loss (future_mask
     false); the action loss keeps them."""
-    same = np.all(np.abs(batch["target"] - batch["action"]) <= LABEL_TOLERANCE, -1)
+    same = executed_label(batch["target"], batch["action"])
     return {**batch, "future_mask": batch["future_mask"] & same[..., None]}
 
 
@@ -124,6 +139,11 @@ def offline_buffer(num_episodes: int) -> buffers.TrajectoryBuffer:
     return buf
 
 
+def offline_count(offline_ratio: float, batch_size: int, offline) -> int:
+    """Windows of a batch drawn from stage one's expert data (the batch's last ones)."""
+    return int(round(offline_ratio * batch_size)) if offline is not None and offline.uids else 0
+
+
 def batch_keys(rng: np.random.Generator, traj, single, overall, hes, batch_size: int,
                steps: int, offline_ratio: float = 0.0, offline=None) -> tuple[np.ndarray, int]:
     """(uid, end step) keys [batch_size, 2] of one training batch and how many
@@ -134,7 +154,7 @@ def batch_keys(rng: np.random.Generator, traj, single, overall, hes, batch_size:
     `offline` (offline_buffer: stage one's expert episodes); the rest
     uniformly from D_traj."""
     n_hes = int(round(hes.ratio * batch_size)) if hes.enabled and len(single) and len(overall) else 0
-    n_off = int(round(offline_ratio * batch_size)) if offline is not None and offline.uids else 0
+    n_off = offline_count(offline_ratio, batch_size, offline)
     n_one = n_hes // 2
     keys = [traj.sample_windows(rng, batch_size - n_hes - n_off, steps)]
     if n_hes:
@@ -277,6 +297,8 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
 
     def refresh_priorities(weights, rng):
         pool = traj.sample_windows(rng, min(4 * a.hes.capacity, len(traj.uids) * steps), steps)
+        if a.hes.pool == "all":  # stage one's windows compete too (uniform over all of them)
+            pool = np.concatenate([pool, offline.sample_windows(rng, 4 * a.hes.capacity, steps)])
         for buf in (single, overall):
             if len(buf):
                 pool = np.concatenate([pool, buf.keys])
@@ -287,7 +309,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
             pad = np.concatenate([chunk, np.repeat(chunk[-1:], 256 - len(chunk), 0)])
             win = windows(pad)
             l = np.asarray(step_losses(weights, win))[: len(chunk)]
-            s_, o_ = buffers.window_priorities(l, np.asarray(win.mask)[: len(chunk)])
+            s_, o_ = buffers.window_priorities(l, ranked_steps(win, a.hes.priority_steps)[: len(chunk)])
             la.append(s_), lma.append(o_)
         single.offer(pool, np.concatenate(la))
         overall.offer(pool, np.concatenate(lma))
@@ -299,7 +321,8 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                                      a.offline_ratio, offline)
             drawn["windows"] += len(keys)
             drawn["hes"] += n_hes
-            drawn["offline"] += int((keys[:, 0] < 0).sum())
+            # not `uid < 0`: with hes.pool all, HES windows can be stage one's too
+            drawn["offline"] += offline_count(a.offline_ratio, p.train.batch_size, offline)
             return windows(keys, rng, whole=p.train.sequence == "episode")
 
         return get_batch

@@ -453,6 +453,16 @@ class Hes(Section):
     capacity: int = param(512, min=1)  # windows in each of D_single and D_overall
     every: int = param(16, min=1)  # episodes between priority refreshes
     ratio: float = param(0.25, min=0.0, max=1.0)  # share of each batch from the HES buffers
+    # Where a refresh looks for high-loss windows: "traj" = D_traj (the paper:
+    # the num_scenarios expert episodes and the explorations); "all" = D_traj
+    # and as many windows again drawn from stage one's whole expert data.
+    pool: Literal["traj", "all"] = "all"
+    # Which steps rank a window: "all" (the paper); "executed" = only steps
+    # labelled with the executed action. The corrections of rollout.noise
+    # copies depend on the log's timing, which the observation does not hold,
+    # so their loss stays high however long the model trains, and with "all"
+    # HES fills up with them (docs/model.md, h rows).
+    priority_steps: Literal["all", "executed"] = "executed"
 
 
 @dataclass(frozen=True)
