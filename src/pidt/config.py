@@ -454,8 +454,8 @@ class Hes(Section):
     every: int = param(16, min=1)  # episodes between priority refreshes
     ratio: float = param(0.25, min=0.0, max=1.0)  # share of each batch from the HES buffers
     # Where a refresh looks for high-loss windows: "traj" = D_traj (the paper:
-    # the num_scenarios expert episodes and the explorations); "all" = D_traj
-    # and as many windows again drawn from stage one's whole expert data.
+    # the num_scenarios expert episodes and the explorations); "all" = D_traj's
+    # and 4 x capacity windows drawn uniformly from stage one's whole expert data.
     pool: Literal["traj", "all"] = "all"
     # Which steps rank a window: "all" (the paper); "executed" = only steps
     # labelled with the executed action. The corrections of rollout.noise
