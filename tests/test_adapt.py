@@ -305,7 +305,6 @@ def test_phnn_is_supervised_only_where_the_label_was_executed():
     assert out["target"] is target and future_mask.all()  # labels kept, input untouched
 
 
-
 def test_hes_priority_steps_executed_ranks_by_executed_steps_only():
     """A window whose largest loss is on a noisy-copy correction (label !=
     executed action): with priority_steps all that loss ranks it, with
@@ -317,8 +316,10 @@ def test_hes_priority_steps_executed_ranks_by_executed_steps_only():
     target[0, 2] = [-3.0, 0.1]  # a correction back to the log
     win = SimpleNamespace(mask=np.array([[False, True, True, True]]), target=target, action=action)
     loss = np.array([[9.0, 1.0, 5.0, 2.0]])
-    assert buffers.window_priorities(loss, adapt.ranked_steps(win, "all")) == (5.0, 8.0)
-    assert buffers.window_priorities(loss, adapt.ranked_steps(win, "executed")) == (2.0, 3.0)
+    np.testing.assert_array_equal(np.concatenate(buffers.window_priorities(loss, adapt.ranked_steps(win, "all"))),
+                                  [5.0, 8.0])
+    np.testing.assert_array_equal(np.concatenate(buffers.window_priorities(loss, adapt.ranked_steps(win, "executed"))),
+                                  [2.0, 3.0])
 
 
 def test_hes_pool_all_offers_stage_one_windows(prepared):
