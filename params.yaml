@@ -116,6 +116,7 @@ train:                     # AdamW, linear warmup + cosine decay (paper gives no
   batch_size: 32           # sequences per step, global over all devices
   sequence: window         # window (model.context steps, the paper) | episode (whole episode, banded mask)
   action_loss: asinh       # asinh | bounds | yaw_rate (pidt.train.step_action_loss)
+  correction_accel_weight: 1.0  # acceleration term on the noisy copies' corrected steps; 1 = like every step (docs/model.md c rows)
   lr: 0.0003
   end_lr_ratio: 0.1        # final lr = end_lr_ratio * lr
   warmup_steps: 50

@@ -200,3 +200,29 @@ def test_monitor_runs_every_monitor_every_steps_and_at_the_end(tmp_path):
     norms = [float(r.split("\t")[1]) for r in rows[1:] if r]
     assert rows[0].startswith("step") and steps == [2, 4, 5]
     assert len(set(norms)) == 3  # the weights it saw were the current ones
+
+
+def test_correction_accel_weight_scales_the_acceleration_term_of_corrected_steps():
+    """train.correction_accel_weight: on a step whose label is a correction
+    (label != executed action) the acceleration error counts `weight` times,
+    the curvature error as before; executed steps and weight 1 keep the loss."""
+    import jax.numpy as jnp
+
+    from pidt.config import Params, from_dict
+    from pidt.models.build import build_model
+    from pidt.train import action_loss, correction_accel_weight
+
+    cfg = build_model(from_dict(Params, {})).dt.cfg
+    action = jnp.zeros((1, 2, 2))
+    target = jnp.array([[[0.0, 0.0], [2.0, 0.02]]])  # step 0 executed, step 1 a correction
+    pred = jnp.array([[[1.0, 0.01], [0.5, 0.0]]])
+    mask = jnp.ones((1, 2), bool)
+    full = float(action_loss(pred, target, mask, cfg))
+    w1 = correction_accel_weight(target, action, 1.0)
+    assert float(action_loss(pred, target, mask, cfg, accel_weight=w1)) == pytest.approx(full, rel=1e-6)
+    w0 = correction_accel_weight(target, action, 0.0)
+    np.testing.assert_array_equal(np.asarray(w0), [[1.0, 0.0]])
+    n = lambda a: np.asarray(cfg.normalize_action(jnp.asarray(a)))  # noqa: E731
+    e = (n(pred) - n(target)) ** 2  # [1, 2, 2] per component
+    expected = ((e[0, 0, 0] + e[0, 0, 1]) / 2 + e[0, 1, 1] / 2) / 2  # step 1 keeps its curvature only
+    assert float(action_loss(pred, target, mask, cfg, accel_weight=w0)) == pytest.approx(expected, rel=1e-5)

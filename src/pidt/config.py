@@ -396,6 +396,11 @@ class Train(Section):
     # units asinh(a / model.action_scale); "yaw_rate" = as asinh, with the
     # curvature compared as the yaw rate v * kappa it gives at the current speed.
     action_loss: Literal["bounds", "asinh", "yaw_rate"] = "bounds"
+    # Weight of the acceleration term on steps labelled with a correction
+    # (the rollout.noise copies): their speed part depends on where the log is
+    # at that time, which the observation does not hold (docs/model.md, h and
+    # c rows). 1 = every step alike (the loss until now).
+    correction_accel_weight: float = param(1.0, min=0.0)
     batch_size: int = param(32, min=1)  # sequences per step (global, over all devices)
     lr: float = param(3e-4, gt=0.0)
     end_lr_ratio: float = param(0.1, min=0.0, max=1.0)

@@ -100,19 +100,41 @@ def step_action_loss(pred, target, cfg, speed=None, kind: str = "asinh"):
     return 0.5 * ((accel(pred) - accel(target)) ** 2 + (yaw(pred) - yaw(target)) ** 2)
 
 
-def action_loss(pred, target, mask, cfg, speed=None, kind: str = "asinh"):
-    """Masked mean of step_action_loss: pred, target [B, C, 2], mask [B, C], speed [B, C]."""
+def action_loss(pred, target, mask, cfg, speed=None, kind: str = "asinh", accel_weight=None):
+    """Masked mean of step_action_loss: pred, target [B, C, 2], mask [B, C], speed [B, C].
+    accel_weight [B, C] (None: 1) scales each step's acceleration term."""
     err = step_action_loss(pred, target, cfg, speed, kind)
+    if accel_weight is not None:
+        # The same loss with the acceleration predicted exactly: its curvature term alone.
+        bound = cfg.action_bounds[0]
+        exact = pred.at[..., 0].set(jnp.clip(target[..., 0], -bound, bound))
+        rest = step_action_loss(exact, target, cfg, speed, kind)
+        err = rest + accel_weight * (err - rest)
     w = mask.astype(err.dtype)
     return jnp.sum(err * w) / jnp.maximum(jnp.sum(w), 1.0)
 
 
-def losses(net: PolicyNet, batch: Window, key, phnn_weight: float, loss_kind: str = "asinh"):
+# (m/s^2, 1/m): a label this close to the executed action is that action (not a correction)
+LABEL_TOLERANCE = (1e-3, 1e-4)
+
+
+def correction_accel_weight(target, action, weight: float):
+    """[B, C] acceleration weights: `weight` on steps whose label is a
+    correction (differs from the executed action: the rollout.noise copies),
+    1 elsewhere (train.correction_accel_weight)."""
+    executed = jnp.all(jnp.abs(target - action) <= jnp.asarray(LABEL_TOLERANCE, target.dtype), -1)
+    return jnp.where(executed, 1.0, weight).astype(target.dtype)
+
+
+def losses(net: PolicyNet, batch: Window, key, phnn_weight: float, loss_kind: str = "asinh",
+           correction_accel: float = 1.0):
     """(total loss, metrics) of one batch; `key` None = no dropout."""
     dt = net.dt
     pred = dt(batch.obs, batch.rtg, batch.action, batch.timestep, batch.mask, key=key)
     speed = batch.obs.sdc[..., -1, 3]  # current SDC speed (the last history step)
-    act = action_loss(pred, batch.target, batch.mask, dt.cfg, speed, loss_kind)
+    accel_weight = None if correction_accel == 1.0 else correction_accel_weight(batch.target, batch.action,
+                                                                                 correction_accel)
+    act = action_loss(pred, batch.target, batch.mask, dt.cfg, speed, loss_kind, accel_weight)
     metrics = {"action_loss": act}
     total = act
     if net.phnn is not None and phnn_weight > 0:
@@ -150,7 +172,8 @@ def init_state(net: PolicyNet, tx: optax.GradientTransformation):
                       "step": jnp.zeros((), jnp.int32)}
 
 
-def make_train_step(graphdef, tx, phnn_weight: float, seed: int, loss_kind: str = "asinh") -> Callable:
+def make_train_step(graphdef, tx, phnn_weight: float, seed: int, loss_kind: str = "asinh",
+                    correction_accel: float = 1.0) -> Callable:
     """Pure step(state, batch) -> (state, metrics); jit it (see `jit_train_step`)."""
     base_key = jax.random.key(seed)
 
@@ -158,7 +181,7 @@ def make_train_step(graphdef, tx, phnn_weight: float, seed: int, loss_kind: str 
         key = jax.random.fold_in(base_key, state["step"])
 
         def loss_of(params):
-            return losses(nnx.merge(graphdef, params), batch, key, phnn_weight, loss_kind)
+            return losses(nnx.merge(graphdef, params), batch, key, phnn_weight, loss_kind, correction_accel)
 
         (_, metrics), grads = jax.value_and_grad(loss_of, has_aux=True)(state["params"])
         updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
@@ -266,7 +289,8 @@ def _cached_step(graphdef, tx, params, obs_cfg, mesh):
     key = (params.model, params.sim.dynamics, params.train, params.seed, params.obs, obs_cfg, mesh)
     if key not in _STEP_CACHE:
         _STEP_CACHE[key] = jit_train_step(
-            make_train_step(graphdef, tx, params.train.phnn_weight, params.seed, params.train.action_loss), mesh)
+            make_train_step(graphdef, tx, params.train.phnn_weight, params.seed, params.train.action_loss,
+                            params.train.correction_accel_weight), mesh)
     return _STEP_CACHE[key]
 
 
