@@ -40,7 +40,6 @@ import numpy as np
 from pidt import buffers, episodes, expert, runs
 from pidt.data.loader import ShuffleObstacleOrder, make_window, to_window
 from pidt.io import atomic_write, write_json
-from pidt.train import LABEL_TOLERANCE as EXECUTED_TOLERANCE
 from pidt.womd.reader import stack_scenarios
 
 log = logging.getLogger(__name__)
@@ -78,7 +77,7 @@ def rounds(params) -> list[tuple[int, int]]:
     return [(s, min(s + b, n)) for s in range(0, n, b)]
 
 
-LABEL_TOLERANCE = np.array(EXECUTED_TOLERANCE, np.float32)  # (m/s^2, 1/m): a label equal to the executed action
+LABEL_TOLERANCE = np.array(episodes.LABEL_TOLERANCE, np.float32)  # (m/s^2, 1/m): a label equal to the executed action
 
 
 def executed_label(target: np.ndarray, action: np.ndarray) -> np.ndarray:

@@ -18,6 +18,9 @@ from pidt.obs_types import Observation
 
 EPISODE_KIND = "episode"
 EPISODE_VERSION = 2  # 2: + "target" (the expert's label; "action" is what was executed)
+# (m/s^2, 1/m): a "target" this close to the "action" is that action, not a correction
+# (the rollout.noise copies' labels; pidt.train and pidt.adapt tell the two apart by it)
+LABEL_TOLERANCE = (1e-3, 1e-4)
 OBS_FIELDS = tuple(Observation.__dataclass_fields__)
 
 

@@ -54,6 +54,7 @@ import orbax.checkpoint as ocp
 from flax import nnx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from pidt.episodes import LABEL_TOLERANCE
 from pidt.errors import PidtError
 from pidt.models.build import PolicyNet, build_model
 from pidt.models.phnn import phnn_loss
@@ -112,10 +113,6 @@ def action_loss(pred, target, mask, cfg, speed=None, kind: str = "asinh", accel_
         err = rest + accel_weight * (err - rest)
     w = mask.astype(err.dtype)
     return jnp.sum(err * w) / jnp.maximum(jnp.sum(w), 1.0)
-
-
-# (m/s^2, 1/m): a label this close to the executed action is that action (not a correction)
-LABEL_TOLERANCE = (1e-3, 1e-4)
 
 
 def correction_accel_weight(target, action, weight: float):
