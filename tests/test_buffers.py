@@ -1,6 +1,6 @@
 import numpy as np
 
-from pidt import buffers
+from pidt import buffers, rewards
 
 
 def test_priority_buffer_keeps_the_highest_and_evicts_the_lowest():
@@ -59,3 +59,13 @@ def test_relabel_mixed_expert_and_policy_episodes():
 def test_window_priorities():
     la, lma = buffers.window_priorities(np.array([[1.0, 3.0, 2.0]]), np.array([[True, False, True]]))
     assert la[0] == 2.0 and lma[0] == 3.0
+
+
+def test_relabel_is_the_rollout_stages_relabeling_bit_for_bit():
+    # The jitted relabel (once per episode in stage two) must give what the eager scan
+    # does: expert episodes relabeled here meet the rollout stage's own g_t in one batch.
+    rng = np.random.default_rng(3)
+    for discount in (1.0, 0.95):
+        ep = {"reward": rng.normal(size=80).astype(np.float32), "action_valid": rng.random(80) > 0.1}
+        want = np.asarray(rewards.returns_to_go(ep["reward"][None], ep["action_valid"][None], discount))[0]
+        np.testing.assert_array_equal(buffers.relabel(ep, discount)["rtg"], want)

@@ -19,9 +19,14 @@ and serialise to plain JSON-able dicts for resuming.
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 
 from pidt import rewards
+
+# Called once per episode the loop takes in (hundreds per stage-two run): jitted,
+# so the scan is traced once per discount, not on every call (~50 ms each eager).
+_returns_to_go = jax.jit(rewards.returns_to_go, static_argnames="discount")
 
 
 class TransitionBuffer:
@@ -55,8 +60,8 @@ def relabel(episode: dict, discount: float) -> dict:
     caller cannot silently drop the run's discount)."""
     out = dict(episode)
     mask = episode["action_valid"]
-    out["rtg"] = np.asarray(rewards.returns_to_go(np.asarray(episode["reward"])[None], np.asarray(mask)[None],
-                                                  discount))[0].astype(np.float32)
+    out["rtg"] = np.asarray(_returns_to_go(np.asarray(episode["reward"])[None], np.asarray(mask)[None],
+                                           discount=float(discount)))[0].astype(np.float32)
     return out
 
 
