@@ -140,10 +140,10 @@ policy:                    # closed-loop DT policy
 adapt:                     # stage two: online imitative RL (paper Alg. 1)
   oirl: true               # exploration rollouts of the policy in the second half
   phnn: true               # joint DT + PHNN training; PHNN-refined actions
-  num_scenarios: 96        # scenarios rolled out, cycled over the training set (48 x 100 iterations before: docs/model.md g rows)
+  num_scenarios: 48        # scenarios rolled out, cycled over the training set (96 x 50: better on dev, over the 30 min: docs/model.md g rows)
   buffer_transitions: 1280 # A: D_trans capacity (transitions); full -> relabel -> D_traj
   traj_capacity: 256       # episodes kept in D_traj (FIFO)
-  iterations: 50           # training steps per D_trans fill (paper: 1000); 9 fills at 96 scenarios = 450 steps
+  iterations: 100          # training steps per D_trans fill (paper: 1000); 4 fills at 48 scenarios = 400 steps
   lr: 0.0001
   warmup_steps: 20
   explore_target_return: 80.0  # return-to-go of exploration rollouts: a number | expert (mean expert g_0)
@@ -157,7 +157,7 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
     ratio: 0.25            # share of each batch drawn from the HES buffers
     pool: all              # where refreshes look for high-loss windows: traj (D_traj, the paper) | all (+ stage one's data)
     priority_steps: executed  # steps that rank a window: all (the paper) | executed (labelled with the executed action; docs/model.md h rows)
-  parallel_runs: 2         # seeds side by side in worker processes (as train.parallel_runs); at 96 scenarios 2 ends sooner (4:40 against 5:06)
+  parallel_runs: 1         # seeds side by side in worker processes (as train.parallel_runs); 1: at 48 scenarios two one-core workers end later (2: sooner at 96)
 
 evaluate:                  # closed-loop evaluation (Tables II-III)
   seeds: [0, 1, 2]         # training seeds; results are mean +- std over them

@@ -477,12 +477,12 @@ class Adapt(Section):
     oirl: bool = True  # exploration rollouts of the policy in the second half
     phnn: bool = True  # joint DT + PHNN training, PHNN-refined actions
     # Scenarios rolled out (cycled over the training set); from half of them on
-    # the policy explores too. 96 x 50 iterations (450 steps) measured better than
-    # 48 x 100 (400 steps) on dev for 56 s more per stage (docs/model.md, g rows).
-    num_scenarios: int = param(96, min=2)
+    # the policy explores too. 96 x 50 iterations measured better on dev (docs/model.md
+    # g rows) but put the default's `dvc repro` over its 30 minutes (30:12).
+    num_scenarios: int = param(48, min=2)
     buffer_transitions: int = param(1280, min=1)  # A, capacity of D_trans
     traj_capacity: int = param(256, min=1)  # episodes kept in D_traj
-    iterations: int = param(50, min=1)  # training steps per D_trans fill (paper: 1000)
+    iterations: int = param(100, min=1)  # training steps per D_trans fill (paper: 1000)
     lr: float = param(1e-4, gt=0.0)
     warmup_steps: int = param(20, min=0)
     # Return-to-go that exploration rollouts are conditioned on.
@@ -506,9 +506,8 @@ class Adapt(Section):
     hes: Hes = field(default_factory=Hes)
     # Seeds run side by side in this many worker processes, each pinned to
     # its own cores (pidt.parallel, as train.parallel_runs); 1 = one after another.
-    # 2: at 96 scenarios the three seeds end sooner on two one-core workers
-    # (4:40 against 5:06 for the stage; at 48 scenarios it was the reverse).
-    parallel_runs: int = param(2, min=1)
+    # 2 ends sooner at 96 scenarios (4:40 against 5:06), later at the default 48.
+    parallel_runs: int = param(1, min=1)
 
     def _validate(self, prefix: str) -> None:
         if self.hes.enabled and self.offline_ratio + self.hes.ratio > 1.0:
