@@ -157,7 +157,8 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
     ratio: 0.25            # share of each batch drawn from the HES buffers
     pool: all              # where refreshes look for high-loss windows: traj (D_traj, the paper) | all (+ stage one's data)
     priority_steps: executed  # steps that rank a window: all (the paper) | executed (labelled with the executed action; docs/model.md h rows)
-  parallel_runs: 1         # seeds side by side in worker processes (as train.parallel_runs); 1: at 48 scenarios two one-core workers end later (2: sooner at 96)
+  parallel_runs: 3         # seeds side by side in worker processes; 1 = one after another
+  shared_cores: true       # every worker on both cores: the numbers of parallel_runs 1, sooner (203 s against 251 s); false: pinned as train.parallel_runs
 
 evaluate:                  # closed-loop evaluation (Tables II-III)
   seeds: [0, 1, 2]         # training seeds; results are mean +- std over them

@@ -21,7 +21,10 @@ def run(params, args):
 
     # in_worker: at parallel_runs 1 the seeds still run in a worker process, whose
     # malloc keeps XLA's per-step temporaries' pages (pidt.malloc); the same numbers.
-    parallel.run_parallel(adapt.adapt_summary, jobs, params.adapt.parallel_runs, on_result=report, in_worker=True)
+    # shared_cores: each of the parallel_runs workers on every core (the numbers of
+    # parallel_runs 1; the system fills one seed's Python gaps with another's work).
+    parallel.run_parallel(adapt.adapt_summary, jobs, params.adapt.parallel_runs, on_result=report, in_worker=True,
+                          shared_cores=params.adapt.shared_cores)
 
 
 if __name__ == "__main__":

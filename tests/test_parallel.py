@@ -17,12 +17,12 @@ def where(tag):
     return tag, os.getpid(), sorted(os.sched_getaffinity(0))
 
 
-def where_together(tag, folder):
-    """where(tag), once two worker processes have each started a job (a rendezvous in
-    folder), so that one fast worker cannot take every job before the other has started."""
+def where_together(tag, folder, count=2):
+    """where(tag), once `count` worker processes have each started a job (a rendezvous in
+    folder), so that one fast worker cannot take every job before the others have started."""
     Path(folder, str(os.getpid())).touch()
     deadline = time.monotonic() + 120
-    while len(os.listdir(folder)) < 2 and time.monotonic() < deadline:
+    while len(os.listdir(folder)) < count and time.monotonic() < deadline:
         time.sleep(0.02)
     return where(tag)
 
@@ -50,6 +50,7 @@ def test_core_groups_deal_cores_round_robin_one_group_per_core_at_most():
     assert core_groups(2, [0, 1, 2]) == [[0, 2], [1]]
     assert core_groups(4, [0, 1]) == [[0], [1]]
     assert core_groups(1, [0, 1]) == [[0, 1]]
+    assert core_groups(3, [0, 1], shared=True) == [[0, 1], [0, 1], [0, 1]]
 
 
 def test_one_process_runs_the_jobs_here_in_order():
@@ -99,6 +100,25 @@ def test_a_workers_error_comes_back_as_itself():
     with pytest.raises(ScenarioFormatError) as err:
         run_parallel(fail_on, [("ok",), ("bad",)], 2)
     assert str(err.value) == str(ScenarioFormatError(*BAD)) and "data/x.tfrecord" in str(err.value)
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two usable cores")
+def test_shared_cores_run_more_workers_than_cores_each_with_one_processs_cores_and_bits(tmp_path, monkeypatch):
+    """adapt.shared_cores: as many workers as asked, even more than cores, all at
+    once, each on every core, so a run computes what one process on them does."""
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "cache"))
+    cores = sorted(os.sched_getaffinity(0))
+    n = len(cores) + 1
+    meet = tmp_path / "meet"
+    meet.mkdir()
+    out = run_parallel(where_together, [(str(i), str(meet), n) for i in range(n)], n, shared_cores=True)
+    assert [r[0] for r in out] == [str(i) for i in range(n)]
+    assert len({r[1] for r in out}) == n and os.getpid() not in {r[1] for r in out}
+    assert all(r[2] == cores for r in out)
+    (one,) = run_parallel(compiled_sum, [("one",)], 1, in_worker=True)
+    shared = run_parallel(compiled_sum, [("a",), ("b",)], 2, shared_cores=True)
+    assert {r[1] for r in shared} == {one[1]}
+    assert {r[2] for r in shared} == {one[2]} == {str(tmp_path / "cache" / f"{len(cores)}-cores")}
 
 
 def test_the_number_of_workers_is_part_of_each_runs_fingerprint(repo_root):

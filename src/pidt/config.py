@@ -506,8 +506,14 @@ class Adapt(Section):
     hes: Hes = field(default_factory=Hes)
     # Seeds run side by side in this many worker processes, each pinned to
     # its own cores (pidt.parallel, as train.parallel_runs); 1 = one after another.
-    # 2 ends sooner at 96 scenarios (4:40 against 5:06), later at the default 48.
-    parallel_runs: int = param(1, min=1)
+    # Pinned, 2 ends sooner at 96 scenarios (4:40 against 5:06), later at 48.
+    parallel_runs: int = param(3, min=1)
+    # Every worker on all the cores (more workers than cores allowed): each
+    # seed has the thread count of a one-process run, so the same numbers as
+    # parallel_runs 1, and one seed's waits are filled with another's work
+    # (3 seeds at 48 scenarios: 203 s against 251 s, docs/model.md). false:
+    # pinned, one worker per core group, as the other stages.
+    shared_cores: bool = True
 
     def _validate(self, prefix: str) -> None:
         if self.hes.enabled and self.offline_ratio + self.hes.ratio > 1.0:

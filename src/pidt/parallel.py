@@ -63,9 +63,12 @@ def use_compilation_cache(root: str | None) -> str | None:
     return folder
 
 
-def core_groups(processes: int, cores: Sequence[int] | None = None) -> list[list[int]]:
-    """The cores of each worker: the usable cores dealt round-robin, at most one group per core."""
+def core_groups(processes: int, cores: Sequence[int] | None = None, shared: bool = False) -> list[list[int]]:
+    """The cores of each worker: the usable cores dealt round-robin, at most one
+    group per core; shared: `processes` workers, each on every usable core."""
     cores = sorted(os.sched_getaffinity(0)) if cores is None else list(cores)
+    if shared:
+        return [cores] * max(1, processes)
     n = max(1, min(processes, len(cores)))
     return [cores[i::n] for i in range(n)]
 
@@ -83,7 +86,8 @@ def _pin(slots, cache_root) -> None:
 
 
 def run_parallel(fn: Callable[..., Any], jobs: Sequence[tuple], processes: int,
-                 on_result: Callable[[tuple, Any], None] | None = None, *, in_worker: bool = False) -> list:
+                 on_result: Callable[[tuple, Any], None] | None = None, *, in_worker: bool = False,
+                 shared_cores: bool = False) -> list:
     """[fn(*job) for job in jobs], in that order; with processes > 1 (and more
     than one job and core) in that many spawned workers, each pinned to its
     own cores.  fn must be a module-level function (pickled by name) and its
@@ -95,8 +99,15 @@ def run_parallel(fn: Callable[..., Any], jobs: Sequence[tuple], processes: int,
     in_worker: where the jobs would run here, run them in one spawned worker
     on all of this process's cores instead (the same thread count, so the
     same numbers): a worker starts with the workers' malloc (pidt.malloc),
-    which this process cannot switch to."""
-    groups = core_groups(processes)
+    which this process cannot switch to.
+
+    shared_cores: `processes` workers (more than cores allowed), each on all of
+    this process's cores, so each run has the thread count, hence the numbers,
+    of a run on all of them in one process (in_worker's), while the operating
+    system fills one run's waits (Python between XLA programs, checkpoint
+    writes) with another's work: stage two's three seeds in three such workers
+    end in 203 s against 251 s one after another, the same bits (docs/model.md)."""
+    groups = core_groups(processes, shared=shared_cores)
     out = []
     if len(groups) == 1 or len(jobs) <= 1:
         if in_worker and jobs:
