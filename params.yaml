@@ -63,6 +63,8 @@ rollout:                   # expert rollouts (stage rollout)
     lookahead_s: 1.5
     min_lookahead_m: 3.0
     time_constant_s: 2.0
+    label_reference: time  # time | place: labels back toward the log at that step, or at the nearest logged place (k1: worse vs IDM)
+    place_window_steps: 30 # place: the nearest logged point within this many steps of the current one
   noise:                   # DART-style recovery data: noisy copies labelled with the expert's correction
     copies: 3              # extra episodes per scenario; 0 = the paper's data
     lateral: 0.7           # m, sigma of the AR(1) path offset
@@ -157,8 +159,8 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
     ratio: 0.25            # share of each batch drawn from the HES buffers
     pool: all              # where refreshes look for high-loss windows: traj (D_traj, the paper) | all (+ stage one's data)
     priority_steps: executed  # steps that rank a window: all (the paper) | executed (labelled with the executed action; docs/model.md h rows)
-  parallel_runs: 3         # seeds side by side in worker processes; 1 = one after another
-  shared_cores: true       # every worker on both cores: the numbers of parallel_runs 1, sooner (203 s against 251 s); false: pinned as train.parallel_runs
+  parallel_runs: 1         # seeds side by side in worker processes; 1 = one after another (sooner on a clean clone)
+  shared_cores: true       # parallel_runs > 1: every worker on both cores, the numbers of parallel_runs 1 (3 workers: sooner with a warm compilation cache, later on a clean clone)
 
 evaluate:                  # closed-loop evaluation (Tables II-III)
   seeds: [0, 1, 2]         # training seeds; results are mean +- std over them

@@ -231,6 +231,14 @@ class Tracking(Section):
     min_lookahead_m: float = param(3.0, gt=0.0)
     # Longitudinal: an along-track offset from the log decays with this time constant.
     time_constant_s: float = param(2.0, gt=0.0)
+    # What the labels (the noise-free correction at each visited state) track
+    # back to: "time" = the log's state at the same step (a copy running early
+    # or late is told to make up the log's timing, which the observation does
+    # not hold); "place" = the logged state nearest the visited position (within
+    # place_window_steps of that step), at the log's speed there
+    # (pidt.sim.agents.place_reference; docs/model.md, k rows).
+    label_reference: Literal["time", "place"] = "time"
+    place_window_steps: int = param(30, min=1)
 
 
 @dataclass(frozen=True)
@@ -507,12 +515,14 @@ class Adapt(Section):
     # Seeds run side by side in this many worker processes, each pinned to
     # its own cores (pidt.parallel, as train.parallel_runs); 1 = one after another.
     # Pinned, 2 ends sooner at 96 scenarios (4:40 against 5:06), later at 48.
-    parallel_runs: int = param(3, min=1)
-    # Every worker on all the cores (more workers than cores allowed): each
-    # seed has the thread count of a one-process run, so the same numbers as
-    # parallel_runs 1, and one seed's waits are filled with another's work
-    # (3 seeds at 48 scenarios: 203 s against 251 s, docs/model.md). false:
-    # pinned, one worker per core group, as the other stages.
+    parallel_runs: int = param(1, min=1)
+    # With parallel_runs > 1: every worker on all the cores (more workers than
+    # cores allowed), so each seed has a one-process run's thread count and
+    # numbers (those of parallel_runs 1), and one seed's waits are filled
+    # with another's work. Three such workers: 203 s against 251 s one after
+    # another with the compiled programs cached, but 284 s against 263 s on
+    # a clean clone, where each worker compiles every program itself
+    # (docs/model.md, "Stage two's seeds on shared cores"). false: pinned.
     shared_cores: bool = True
 
     def _validate(self, prefix: str) -> None:

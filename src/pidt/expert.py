@@ -105,7 +105,7 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
                init_steps: int, num_steps: int, future_steps: int, max_edge_points: int,
                actor_builder=None, expert: str = "log_inverse",
                tracking: agents.TrackingParams = agents.TrackingParams(), noise: Noise = Noise(),
-               policy_labels: str = "policy"):
+               policy_labels: str = "policy", label_reference: str = "time", place_window: int = 30):
     """A function (Scenario, policy_params, noise_key, noise_scale) -> episode
     dict for ONE scenario (vmap it).
 
@@ -121,6 +121,9 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
     episodes, policy_labels "policy" makes the target the policy's own action
     (the paper: the DT learns which actions earned which return); "expert"
     labels each visited state with the expert's action instead (DAgger).
+    label_reference (tracking expert's labels): "time" tracks back toward the
+    log's state at the same time; "place" toward the logged state nearest the
+    visited position, within place_window steps (agents.place_reference).
     """
     label_model = BicycleModel(max_accel=np.inf, max_steering=np.inf)
     bicycle = isinstance(dynamics, BicycleModel)
@@ -142,6 +145,8 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
         ref = jax.vmap(lambda t: kinematics_at(final.log_trajectory, t))(t_ctrl)
         nxt = jax.vmap(lambda t: kinematics_at(final.log_trajectory, t + 1))(t_ctrl)
         if expert == "tracking":
+            if label_reference == "place":
+                ref, nxt = agents.place_reference(final.log_trajectory, now, t_ctrl, place_window)
             action, valid = agents.tracking_action(now, ref, nxt, dynamics, tracking)
         else:
             action, valid = dynamics.inverse(now, nxt)
@@ -241,6 +246,8 @@ def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=No
                                            ro.tracking.time_constant_s)),
         ("noise", Noise(ro.noise.lateral, ro.noise.speed, ro.noise.correlation, ro.noise.speed_fade)),
         ("policy_labels", policy_labels),
+        ("label_reference", ro.tracking.label_reference),
+        ("place_window", ro.tracking.place_window_steps),
     )
     if noise_keys is None:
         out = _compiled(key, False)(batch_scenario, policy_params)

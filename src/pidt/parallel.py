@@ -106,7 +106,9 @@ def run_parallel(fn: Callable[..., Any], jobs: Sequence[tuple], processes: int,
     of a run on all of them in one process (in_worker's), while the operating
     system fills one run's waits (Python between XLA programs, checkpoint
     writes) with another's work: stage two's three seeds in three such workers
-    end in 203 s against 251 s one after another, the same bits (docs/model.md)."""
+    end in 203 s against 251 s one after another with their programs in the
+    compilation cache, the same bits; with an empty cache each worker compiles
+    every program itself, and they end later (284 s against 263 s, docs/model.md)."""
     groups = core_groups(processes, shared=shared_cores)
     out = []
     if len(groups) == 1 or len(jobs) <= 1:

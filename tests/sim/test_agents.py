@@ -120,3 +120,48 @@ def test_tracking_actor_recovers_from_a_lateral_offset():
     y_track = np.asarray(run(tracking_actor()).final_state.sim_trajectory.y[0, 70])
     y_inverse = np.asarray(run(sim.expert_actor()).final_state.sim_trajectory.y[0, 70])
     assert abs(y_track) < 0.1 and abs(y_inverse) > 1.0
+
+
+def _braking_log():
+    """One object's straight log [1, 91]: 10 m/s to step 30, braking at 2.5 m/s^2
+    to a stand at step 70, standing to the end."""
+    from types import SimpleNamespace
+
+    dt, steps = 0.1, 91
+    v = np.clip(10.0 - 2.5 * dt * np.maximum(np.arange(steps) - 30, 0), 0.0, None).astype(np.float32)
+    x = np.concatenate([[0.0], np.cumsum((v[1:] + v[:-1]) / 2 * dt)]).astype(np.float32)
+    z = np.zeros_like(x)
+    return SimpleNamespace(x=x[None], y=z[None], yaw=z[None], vel_x=v[None], vel_y=z[None],
+                           valid=np.ones((1, steps), bool)), x, v
+
+
+def test_place_reference_is_the_logged_state_nearest_the_position_not_the_time():
+    from pidt.sim.agents import place_reference, tracking_action
+    from pidt.sim.dynamics import BicycleModel, Kinematics, kinematics_at
+
+    log, x, v = _braking_log()
+    bike = BicycleModel()
+    kin = lambda px, speed: Kinematics(*(np.float32([[a]]) for a in (px, 0.0, 0.0, speed, 0.0)),  # noqa: E731
+                                       np.asarray([[True]]))
+    t = lambda k: np.asarray([k], np.int32)  # noqa: E731
+    # On the log at step 12: the place is the time.
+    ref, nxt = place_reference(log, kin(x[12], v[12]), t(12), 30)
+    np.testing.assert_allclose(ref.x, x[12]), np.testing.assert_allclose(nxt.x, x[13])
+    # Where the log is 5 steps later, at its speed: the time reference says brake
+    # (e_x 5 m), the place reference says hold the log's speed there.
+    now = kin(x[15], 10.0)
+    ref, nxt = place_reference(log, now, t(10), 30)
+    np.testing.assert_allclose(ref.x, x[15])
+    place = tracking_action(now, ref, nxt, bike)[0][0, 0]
+    timed = tracking_action(now, kinematics_at(log, 10), kinematics_at(log, 11), bike)[0][0, 0]
+    assert abs(place[0]) < 1e-3 and timed[0] < -20.0
+    # Early at the stop (step 50 of the log, which stands there from 70): the
+    # first standing step is the reference, and the label is stay.
+    now = kin(x[-1], 0.0)
+    ref, nxt = place_reference(log, now, t(50), 30)
+    np.testing.assert_allclose(ref.x, x[-1]), np.testing.assert_allclose(nxt.vel_x, 0.0)
+    assert abs(tracking_action(now, ref, nxt, bike)[0][0, 0, 0]) < 1e-4
+    # Only steps within the window count: from step 0, the stop 50+ steps away is out of reach.
+    ref, _ = place_reference(log, now, t(0), 30)
+    np.testing.assert_allclose(ref.x, x[30])
+    assert bool(ref.valid[0, 0])

@@ -138,6 +138,34 @@ def tracking_action(now: Kinematics, ref: Kinematics, ref_next: Kinematics,
     return dynamics.inverse_raw(now, target)
 
 
+def place_reference(log, now: Kinematics, t, window: int):
+    """(ref, ref_next) [T, O]: for each object's state `now` [T, O] at control
+    step t [T], the logged state nearest to its position among the valid log
+    steps within `window` steps of t (the first of equals: where a standing log
+    arrived), and the logged state one step after that one.
+
+    tracking_action toward these is a correction back to the logged path at the
+    log's speed *there* (rollout.tracking.label_reference place): what the
+    policy's observation (route ahead, no timing) determines, unlike the log's
+    state at time t, which a copy running early or late has left behind."""
+    steps = log.x.shape[-1]
+    k = jnp.arange(steps)
+    d2 = (log.x[None] - now.x[..., None]) ** 2 + (log.y[None] - now.y[..., None]) ** 2  # [T, O, S]
+    near = (jnp.abs(k[None, :] - t[:, None]) <= window)[:, None, :] & log.valid[None]
+    idx = jnp.argmin(jnp.where(near, d2, jnp.inf), axis=-1)  # [T, O]
+    found = near.any(-1)  # a valid logged step within the window
+    nxt = jnp.minimum(idx + 1, steps - 1)
+    nxt = jnp.where(jnp.take_along_axis(jnp.broadcast_to(log.valid[None], d2.shape), nxt[..., None], -1)[..., 0],
+                    nxt, idx)  # the log's last valid step: hold it
+
+    def at(i):
+        take = lambda a: jnp.take_along_axis(jnp.broadcast_to(a[None], d2.shape), i[..., None], -1)[..., 0]
+        return Kinematics(take(log.x), take(log.y), take(log.yaw), take(log.vel_x), take(log.vel_y),
+                          take(log.valid) & found & now.valid)
+
+    return at(idx), at(nxt)
+
+
 def tracking_output(state: SimState, dynamics=BicycleModel(), p: TrackingParams = TrackingParams(),
                     controlled=None, offset=None) -> AgentOutput:
     """The tracking expert at the current sim state; `offset` [O, 2] (or
