@@ -146,7 +146,8 @@ def test_place_reference_is_the_logged_state_nearest_the_position_not_the_time()
     t = lambda k: np.asarray([k], np.int32)  # noqa: E731
     # On the log at step 12: the place is the time.
     ref, nxt = place_reference(log, kin(x[12], v[12]), t(12), 30)
-    np.testing.assert_allclose(ref.x, x[12]), np.testing.assert_allclose(nxt.x, x[13])
+    np.testing.assert_allclose(ref.x, x[12])
+    np.testing.assert_allclose(nxt.x, x[13])
     # Where the log is 5 steps later, at its speed: the time reference says brake
     # (e_x 5 m), the place reference says hold the log's speed there.
     now = kin(x[15], 10.0)
@@ -159,9 +160,33 @@ def test_place_reference_is_the_logged_state_nearest_the_position_not_the_time()
     # first standing step is the reference, and the label is stay.
     now = kin(x[-1], 0.0)
     ref, nxt = place_reference(log, now, t(50), 30)
-    np.testing.assert_allclose(ref.x, x[-1]), np.testing.assert_allclose(nxt.vel_x, 0.0)
+    np.testing.assert_allclose(ref.x, x[-1])
+    np.testing.assert_allclose(nxt.vel_x, 0.0)
     assert abs(tracking_action(now, ref, nxt, bike)[0][0, 0, 0]) < 1e-4
     # Only steps within the window count: from step 0, the stop 50+ steps away is out of reach.
     ref, _ = place_reference(log, now, t(0), 30)
     np.testing.assert_allclose(ref.x, x[30])
     assert bool(ref.valid[0, 0])
+
+
+def test_place_reference_matches_a_brute_force_search_over_objects_steps_and_gaps():
+    from types import SimpleNamespace
+
+    from pidt.sim.agents import place_reference
+    from pidt.sim.dynamics import Kinematics
+
+    rng = np.random.default_rng(0)
+    objects, steps, times = 3, 91, 5
+    field = lambda: rng.normal(size=(objects, steps)).astype(np.float32)  # noqa: E731
+    log = SimpleNamespace(x=field(), y=field(), yaw=field(), vel_x=field(), vel_y=field(),
+                          valid=rng.random((objects, steps)) > 0.2)
+    now_field = lambda: rng.normal(size=(times, objects)).astype(np.float32)  # noqa: E731
+    now = Kinematics(*(now_field() for _ in range(5)), np.ones((times, objects), bool))
+    t = np.arange(times) * 10
+    ref, nxt = place_reference(log, now, t, 30)
+    for a in range(times):
+        for o in range(objects):
+            ok = [k for k in range(steps) if abs(k - t[a]) <= 30 and log.valid[o, k]]
+            k = min(ok, key=lambda k: (log.x[o, k] - now.x[a, o]) ** 2 + (log.y[o, k] - now.y[a, o]) ** 2)
+            after = k + 1 if k + 1 < steps and log.valid[o, k + 1] else k
+            assert float(ref.x[a, o]) == log.x[o, k] and float(nxt.vel_x[a, o]) == log.vel_x[o, after]

@@ -154,14 +154,13 @@ def place_reference(log, now: Kinematics, t, window: int):
     near = (jnp.abs(k[None, :] - t[:, None]) <= window)[:, None, :] & log.valid[None]
     idx = jnp.argmin(jnp.where(near, d2, jnp.inf), axis=-1)  # [T, O]
     found = near.any(-1)  # a valid logged step within the window
+    take = lambda a, i: jnp.take_along_axis(a[None], i[..., None], -1)[..., 0]  # log [O, S] at i [T, O]  # noqa: E731
     nxt = jnp.minimum(idx + 1, steps - 1)
-    nxt = jnp.where(jnp.take_along_axis(jnp.broadcast_to(log.valid[None], d2.shape), nxt[..., None], -1)[..., 0],
-                    nxt, idx)  # the log's last valid step: hold it
+    nxt = jnp.where(take(log.valid, nxt), nxt, idx)  # past the log's last valid step: hold it
 
     def at(i):
-        take = lambda a: jnp.take_along_axis(jnp.broadcast_to(a[None], d2.shape), i[..., None], -1)[..., 0]
-        return Kinematics(take(log.x), take(log.y), take(log.yaw), take(log.vel_x), take(log.vel_y),
-                          take(log.valid) & found & now.valid)
+        return Kinematics(take(log.x, i), take(log.y, i), take(log.yaw, i), take(log.vel_x, i),
+                          take(log.vel_y, i), take(log.valid, i) & found & now.valid)
 
     return at(idx), at(nxt)
 
