@@ -126,6 +126,7 @@ train:                     # AdamW, linear warmup + cosine decay (paper gives no
   b1: 0.9
   b2: 0.95
   grad_clip: 1.0           # global gradient norm
+  ema_decay: 0.0           # > 0: evaluate a debiased moving average of the weights (stage one); 0 = the last step's (docs/model.md w rows)
   phnn_weight: 0.1         # PHNN position loss weight (m^2); 0 = DT only
   checkpoint_every: 200
   keep_checkpoints: 2

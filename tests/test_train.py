@@ -226,3 +226,46 @@ def test_correction_accel_weight_scales_the_acceleration_term_of_corrected_steps
     e = (n(pred) - n(target)) ** 2  # [1, 2, 2] per component
     expected = ((e[0, 0, 0] + e[0, 0, 1]) / 2 + e[0, 1, 1] / 2) / 2  # step 1 keeps its curvature only
     assert float(action_loss(pred, target, mask, cfg, accel_weight=w0)) == pytest.approx(expected, rel=1e-5)
+
+
+def test_ema_weights_are_the_debiased_average_of_every_steps_weights_and_survive_a_resume(tmp_path):
+    d = 0.5
+    # The plain run's weights after each step (one fit per step, each resuming the last).
+    plain, per_step = _params(), []
+    for k in range(1, 9):
+        per_step.append(_leaves(_fit(plain, _batches, tmp_path / "plain", until_step=k).net))
+    expected = [np.zeros_like(a) for a in per_step[0]]
+    for leaves in per_step:
+        expected = [d * e + (1 - d) * p for e, p in zip(expected, leaves)]
+    expected = [e / (1 - d ** 8) for e in expected]
+
+    params = _params(ema_decay=d)
+    whole = _fit(params, _batches, tmp_path / "whole")
+    for got, want, last in zip(_leaves(whole.net), expected, per_step[-1]):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+        assert got.shape == last.shape
+    assert any(not np.allclose(g, l) for g, l in zip(_leaves(whole.net), per_step[-1]))  # not the last step's
+
+    def flaky(step):
+        if step == 7:
+            raise KeyboardInterrupt("simulated kill")
+        return _batches(step)
+
+    with pytest.raises(KeyboardInterrupt):
+        _fit(params, flaky, tmp_path / "cut")
+    resumed = _fit(params, _batches, tmp_path / "cut")
+    restored = train.restore_model(tmp_path / "cut", params, obs_cfg=OBS)
+    for a, b, c in zip(_leaves(whole.net), _leaves(resumed.net), _leaves(restored)):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)
+
+
+def test_no_ema_state_without_ema_decay():
+    from pidt.models import build_model
+
+    net = build_model(_params(), obs_cfg=OBS)
+    tx = train.make_optimizer(_params().train)
+    assert "ema" not in train.init_state(net, tx)[1]
+    _, state = train.init_state(net, tx, ema=True)
+    assert set(state) == {"params", "opt_state", "step", "ema"}
+    assert all(float(jnp.abs(a).max()) == 0.0 for a in jax.tree.leaves(state["ema"]))

@@ -67,7 +67,7 @@ def stage_two_params(params, seed: int):
     p = runs.with_seed(params, seed, variant="dt", phnn=a.phnn)
     fills = count_fills(params)
     train = dataclasses.replace(p.train, lr=a.lr, warmup_steps=a.warmup_steps,
-                                steps=max(1, fills * a.iterations),
+                                steps=max(1, fills * a.iterations), ema_decay=0.0,
                                 phnn_weight=p.train.phnn_weight if a.phnn else 0.0)
     return dataclasses.replace(p, train=train)
 

@@ -417,6 +417,11 @@ class Train(Section):
     b1: float = param(0.9, min=0.0, lt=1.0)
     b2: float = param(0.95, min=0.0, lt=1.0)
     grad_clip: float = param(1.0, gt=0.0)  # global-norm clip
+    # Exponential moving average of the weights (Polyak averaging), evaluated in
+    # place of the last step's weights: 0 = off (the paper gives none); d > 0
+    # keeps ema = d * ema + (1 - d) * params from zeros, debiased by 1 - d^step.
+    # Stage one only (stage two starts from stage one's averaged weights).
+    ema_decay: float = param(0.0, min=0.0, lt=1.0)
     # Weight of the PHNN position loss (m^2) next to the action loss; 0 = DT only.
     phnn_weight: float = param(0.1, min=0.0)
     checkpoint_every: int = param(200, min=1)

@@ -161,17 +161,30 @@ def make_optimizer(train) -> optax.GradientTransformation:
                     weight_decay=train.weight_decay, mask=decay_mask))
 
 
-def init_state(net: PolicyNet, tx: optax.GradientTransformation):
-    """(graphdef, state) with state = {"params", "opt_state", "step"} of plain arrays."""
+def init_state(net: PolicyNet, tx: optax.GradientTransformation, ema: bool = False):
+    """(graphdef, state) with state = {"params", "opt_state", "step"} of plain
+    arrays, plus "ema" (zeros, train.ema_decay > 0) for the weights' average."""
     graphdef, variables = nnx.split(net)
     params = nnx.to_pure_dict(variables)
-    return graphdef, {"params": params, "opt_state": tx.init(params),
-                      "step": jnp.zeros((), jnp.int32)}
+    state = {"params": params, "opt_state": tx.init(params), "step": jnp.zeros((), jnp.int32)}
+    if ema:
+        state["ema"] = jax.tree.map(jnp.zeros_like, params)
+    return graphdef, state
+
+
+def evaluated_params(state, ema_decay: float):
+    """The weights a run is evaluated with: the last step's, or with an "ema"
+    the debiased average ema / (1 - d^step) (the average started from zeros)."""
+    if "ema" not in state:
+        return state["params"]
+    debias = 1.0 - jnp.asarray(ema_decay, jnp.float32) ** jnp.maximum(state["step"], 1).astype(jnp.float32)
+    return jax.tree.map(lambda e: e / debias, state["ema"])
 
 
 def make_train_step(graphdef, tx, phnn_weight: float, seed: int, loss_kind: str = "asinh",
-                    correction_accel: float = 1.0) -> Callable:
-    """Pure step(state, batch) -> (state, metrics); jit it (see `jit_train_step`)."""
+                    correction_accel: float = 1.0, ema_decay: float = 0.0) -> Callable:
+    """Pure step(state, batch) -> (state, metrics); jit it (see `jit_train_step`).
+    With state["ema"] the average follows the new weights (ema_decay)."""
     base_key = jax.random.key(seed)
 
     def step(state, batch):
@@ -184,7 +197,10 @@ def make_train_step(graphdef, tx, phnn_weight: float, seed: int, loss_kind: str 
         updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
         params = optax.apply_updates(state["params"], updates)
         metrics["grad_norm"] = optax.tree.norm(grads)
-        return {"params": params, "opt_state": opt_state, "step": state["step"] + 1}, metrics
+        out = {"params": params, "opt_state": opt_state, "step": state["step"] + 1}
+        if "ema" in state:
+            out["ema"] = jax.tree.map(lambda e, p: ema_decay * e + (1.0 - ema_decay) * p, state["ema"], params)
+        return out, metrics
 
     return step
 
@@ -263,14 +279,14 @@ def restore_model(checkpoint_dir, params, step: int | None = None,
     if not Path(checkpoint_dir).is_dir():  # the manager would create it, empty
         raise FileNotFoundError(f"{checkpoint_dir}: no such checkpoint folder (run the stage that trains it)")
     net = build_model(params, obs_cfg=obs_cfg)
-    graphdef, like = init_state(net, make_optimizer(params.train))
+    graphdef, like = init_state(net, make_optimizer(params.train), ema=params.train.ema_decay > 0)
     mngr = checkpoint_manager(checkpoint_dir, params.train.keep_checkpoints)
     step = mngr.latest_step() if step is None else step
     if step is None:
         raise FileNotFoundError(f"no checkpoint in {checkpoint_dir}")
     state, _ = _restore(mngr, step, like, NamedSharding(data_mesh(), PartitionSpec()))
     mngr.close()
-    return nnx.merge(graphdef, state["params"])
+    return nnx.merge(graphdef, evaluated_params(state, params.train.ema_decay))
 
 
 # ---------------------------------------------------------------------------
@@ -287,7 +303,7 @@ def _cached_step(graphdef, tx, params, obs_cfg, mesh):
     if key not in _STEP_CACHE:
         _STEP_CACHE[key] = jit_train_step(
             make_train_step(graphdef, tx, params.train.phnn_weight, params.seed, params.train.action_loss,
-                            params.train.correction_accel_weight), mesh)
+                            params.train.correction_accel_weight, params.train.ema_decay), mesh)
     return _STEP_CACHE[key]
 
 
@@ -382,7 +398,7 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
     replicated = NamedSharding(mesh, PartitionSpec())
     tx = make_optimizer(tcfg)
     net = build_model(params, obs_cfg=obs_cfg)
-    graphdef, state = init_state(net, tx)
+    graphdef, state = init_state(net, tx, ema=tcfg.ema_decay > 0)
     # As JSON stores it (tuples become lists), so a restored meta compares equal.
     meta = {"model": json.loads(json.dumps(params.model.as_dict()))}
 
@@ -403,7 +419,7 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
             raise FileNotFoundError(f"init_from: no checkpoint in {init_from}")
         loaded, _ = _restore(src, src.latest_step(), state, replicated)
         src.close()
-        state = dict(state, params=loaded["params"])
+        state = dict(state, params=evaluated_params(loaded, tcfg.ema_decay))
     state = jax.device_put(state, replicated)
     start = int(state["step"])
 
@@ -460,7 +476,7 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
             if monitor is not None and live is not None and tcfg.monitor_every and (
                     done % tcfg.monitor_every == 0 or done == until):
                 live.step = done
-                for name, v in monitor(nnx.merge(graphdef, state["params"])).items():
+                for name, v in monitor(nnx.merge(graphdef, evaluated_params(state, tcfg.ema_decay))).items():
                     live.log_metric(f"monitor/{name}", v)
                 live.next_step()
             if done % tcfg.checkpoint_every == 0 or done == until:
@@ -474,4 +490,5 @@ def fit(params, get_batch: Callable[[int], Window], checkpoint_dir, *,
         if bar is not None:
             bar.close()
         mngr.close()
-    return FitResult(nnx.merge(graphdef, state["params"]), max(until, start), last, resumed_from)
+    return FitResult(nnx.merge(graphdef, evaluated_params(state, tcfg.ema_decay)), max(until, start), last,
+                     resumed_from)
