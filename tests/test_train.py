@@ -86,18 +86,22 @@ def test_loss_falls_on_a_fixed_batch(tmp_path):
     assert np.mean(seen[-5:]) < 0.5 * np.mean(seen[:3])
 
 
-def test_interrupted_run_resumes_to_the_same_parameters(tmp_path):
-    params = _params()
-    whole = _fit(params, _batches, tmp_path / "whole")
-
+def _killed_at_step_7_then_resumed(params, ckpt):
+    """A run killed while loading step 7's batch, then run again in the same folder."""
     def flaky(step):
         if step == 7:
             raise KeyboardInterrupt("simulated kill")
         return _batches(step)
 
     with pytest.raises(KeyboardInterrupt):
-        _fit(params, flaky, tmp_path / "cut")
-    resumed = _fit(params, _batches, tmp_path / "cut")
+        _fit(params, flaky, ckpt)
+    return _fit(params, _batches, ckpt)
+
+
+def test_interrupted_run_resumes_to_the_same_parameters(tmp_path):
+    params = _params()
+    whole = _fit(params, _batches, tmp_path / "whole")
+    resumed = _killed_at_step_7_then_resumed(params, tmp_path / "cut")
     assert resumed.resumed_from == 6 and resumed.step == 8
     for a, b in zip(_leaves(whole.net), _leaves(resumed.net)):
         np.testing.assert_array_equal(a, b)
@@ -246,14 +250,8 @@ def test_ema_weights_are_the_debiased_average_of_every_steps_weights_and_survive
         assert got.shape == last.shape
     assert any(not np.allclose(g, l) for g, l in zip(_leaves(whole.net), per_step[-1]))  # not the last step's
 
-    def flaky(step):
-        if step == 7:
-            raise KeyboardInterrupt("simulated kill")
-        return _batches(step)
-
-    with pytest.raises(KeyboardInterrupt):
-        _fit(params, flaky, tmp_path / "cut")
-    resumed = _fit(params, _batches, tmp_path / "cut")
+    resumed = _killed_at_step_7_then_resumed(params, tmp_path / "cut")
+    assert resumed.resumed_from == 6
     restored = train.restore_model(tmp_path / "cut", params, obs_cfg=OBS)
     for a, b, c in zip(_leaves(whole.net), _leaves(resumed.net), _leaves(restored)):
         np.testing.assert_array_equal(a, b)
