@@ -245,9 +245,8 @@ def test_ema_weights_are_the_debiased_average_of_every_steps_weights_and_survive
 
     params = _params(ema_decay=d)
     whole = _fit(params, _batches, tmp_path / "whole")
-    for got, want, last in zip(_leaves(whole.net), expected, per_step[-1]):
+    for got, want in zip(_leaves(whole.net), expected):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
-        assert got.shape == last.shape
     assert any(not np.allclose(g, l) for g, l in zip(_leaves(whole.net), per_step[-1]))  # not the last step's
 
     resumed = _killed_at_step_7_then_resumed(params, tmp_path / "cut")

@@ -199,7 +199,7 @@ def make_train_step(graphdef, tx, phnn_weight: float, seed: int, loss_kind: str 
         metrics["grad_norm"] = optax.tree.norm(grads)
         out = {"params": params, "opt_state": opt_state, "step": state["step"] + 1}
         if "ema" in state:
-            out["ema"] = jax.tree.map(lambda e, p: ema_decay * e + (1.0 - ema_decay) * p, state["ema"], params)
+            out["ema"] = optax.incremental_update(params, state["ema"], 1.0 - ema_decay)  # Polyak averaging
         return out, metrics
 
     return step
