@@ -102,3 +102,25 @@ def test_tunables_keep_the_callers(monkeypatch):
     assert malloc.tunables("glibc.malloc.hugetlb=0") is None  # the caller's choice stands
     monkeypatch.setenv(malloc.ENV, "system")
     assert malloc.tunables(None) is None
+
+
+def test_the_workers_malloc_is_named_once_and_a_missing_jemalloc_is_a_warning(monkeypatch, caplog):
+    monkeypatch.setenv(malloc.ENV, "auto")
+    monkeypatch.setattr(malloc, "jemalloc_path", lambda: "/opt/lib/libjemalloc.so.2")
+    assert malloc.describe({}, malloc.worker_env({})) == (True, "jemalloc (/opt/lib/libjemalloc.so.2)")
+    monkeypatch.setattr(malloc, "jemalloc_path", lambda: None)
+    good, line = malloc.describe({}, malloc.worker_env({}))
+    assert not good and "libjemalloc.so.2 not found" in line and "apt install libjemalloc2" in line
+    monkeypatch.setenv(malloc.ENV, "system")
+    assert malloc.describe({}, malloc.worker_env({})) == (True, "the system malloc as it is (PIDT_MALLOC=system)")
+
+    monkeypatch.setenv(malloc.ENV, "auto")
+    for key in CLEAN:  # set first, so that the teardown removes what worker_environment adds
+        monkeypatch.setenv(key, "")
+        monkeypatch.delenv(key)
+    monkeypatch.setattr(malloc, "_described", False)
+    with caplog.at_level("INFO", logger="pidt.malloc"):
+        malloc.worker_environment()
+        malloc.worker_environment()
+    lines = [r for r in caplog.records if r.name == "pidt.malloc"]
+    assert len(lines) == 1 and lines[0].levelname == "WARNING" and "not found" in lines[0].getMessage()

@@ -109,6 +109,46 @@ def worker_env(environ) -> dict[str, str]:
     return {} if value is None else {"GLIBC_TUNABLES": value}
 
 
+THP_ENABLED = "/sys/kernel/mm/transparent_hugepage/enabled"
+
+
+def describe(environ, env: dict[str, str]) -> tuple[bool, str]:
+    """(as good as it gets, one line): the malloc that workers started from
+    `environ` with `env` added get.  Not as good: auto fell back to glibc
+    (no libjemalloc.so.2), which costs ~11 % on a training step with huge
+    pages (100.4 against 89.3 ms, 2-core EPYC, benchmarks/malloc_faults.py)
+    and ~2x without them."""
+    preload = env.get("LD_PRELOAD", environ.get("LD_PRELOAD", ""))
+    if "jemalloc" in preload:
+        return True, f"jemalloc ({preload.split(':')[0]})"
+    tun = env.get("GLIBC_TUNABLES", environ.get("GLIBC_TUNABLES", ""))
+    if f"{TUNABLE}=1" in tun:
+        line = "glibc with transparent huge pages"
+        try:
+            if "[never]" in open(THP_ENABLED).read():
+                line += " (but they are off here: " + THP_ENABLED + ")"
+        except OSError:
+            pass
+    else:
+        line = "the system malloc as it is"
+    if mode() == "auto":
+        return False, (line + f": {JEMALLOC} not found, XLA's temporaries are faulted in afresh; "
+                       "`apt install libjemalloc2` makes a training step ~11 % faster (pidt.malloc)")
+    return True, line + f" ({ENV}={mode()})"
+
+
+_described = False
+
+
 def worker_environment() -> None:
-    """Set the malloc of the processes this one starts from now on."""
-    os.environ.update(worker_env(os.environ))
+    """Set the malloc of the processes this one starts from now on (and say
+    once per process which one it is: a warning where auto found no jemalloc)."""
+    global _described
+    env = worker_env(os.environ)
+    if not _described:
+        import logging
+
+        good, line = describe(os.environ, env)
+        logging.getLogger(__name__).log(logging.INFO if good else logging.WARNING, "workers' malloc: %s", line)
+        _described = True
+    os.environ.update(env)

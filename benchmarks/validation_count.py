@@ -1,0 +1,87 @@
+"""The pipeline's learned policies on more validation scenarios than the default's 64: does the count resolve the ordering?
+
+    python benchmarks/validation_count.py --count 256     # in a repository after `dvc repro`
+
+Issue 15 asks for the failure ordering BC > DT > PiDT vs IDM with each gap larger than the
+larger seed std of the pair, on as many validation scenarios as that needs. This scores the
+pipeline's own models (models/stage_one/{bc,dt}, models/stage_two; nothing is trained) and the
+two references, closed loop against IDM and log playback, on the first --count scenarios of the
+synthetic generator's validation range (the first 64 are the pipeline's own validation split:
+the same generator seed, the same indices), through the evaluate stage's own code
+(pidt.pipeline_eval.run_evaluation). Validation only reports: nothing here chooses a lever.
+
+The scenarios and the full report (benchmark.md, per_scenario.csv, eval_*.json) go to
+--out (default .validation_count/<count>/). Only for the synthetic default (data.womd.validation
+the generator's files): real WOMD has its own count.
+
+Last line: {"count", "seeds", "idm": {policy: {metric: {"mean", "std"}}}, "playback": ...,
+"ordering": {"bc>dt": {"gap", "larger_std", "resolved"}, "dt>pidt": ...}, "wall_s"}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+
+POLICIES = ("log_expert", "constant_velocity", "bc", "dt", "pidt")
+METRICS = ("offroad", "collision", "failure")
+SYNTH_VALIDATION = "data/synth/validation/*.tfrecord"
+
+
+def ordering(res: dict) -> dict:
+    """Each adjacent pair of BC > DT > PiDT (failure vs IDM): the gap, the larger std, resolved."""
+    out = {}
+    for hi, lo in (("bc", "dt"), ("dt", "pidt")):
+        a, b = res[hi]["failure"], res[lo]["failure"]
+        gap, std = a["mean"] - b["mean"], max(a["std"], b["std"])
+        out[f"{hi}>{lo}"] = {"gap": round(gap, 2), "larger_std": round(std, 2), "resolved": bool(gap > std)}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--count", type=int, default=256, help="validation scenarios, from the first")
+    ap.add_argument("--out", type=Path, help="default .validation_count/<count>")
+    args = ap.parse_args(argv)
+
+    from pidt import extract, pipeline_eval
+    from pidt.config import load_params
+    from pidt.womd.synth.records import write_split
+
+    params = load_params("params.yaml")
+    if params.data.womd.validation != SYNTH_VALIDATION:
+        raise SystemExit(f"validation_count: data.womd.validation is {params.data.womd.validation!r}, not the "
+                         f"synthetic generator's {SYNTH_VALIDATION!r}: more scenarios of it cannot be generated")
+    if args.count < 1:
+        raise SystemExit(f"validation_count: --count {args.count}: must be >= 1")
+    out = args.out or Path(".validation_count") / str(args.count)
+    t0 = time.perf_counter()
+    tf_dir, scenarios = out / "tfrecords", out / "scenarios"
+    if not scenarios.exists():  # generated once per count (renamed into place when complete)
+        shutil.rmtree(out, ignore_errors=True)
+        tf_dir.mkdir(parents=True)
+        s = params.synth
+        write_split(tf_dir, "validation", args.count, s.scenarios_per_file, s.seed, workers=s.workers)
+        tmp = out / "scenarios.tmp"
+        extract.extract_split(str(tf_dir / "*.tfrecord"), tmp, 1.0, workers=params.extract.workers,
+                              max_num_rg_points=params.data.max_num_rg_points, on_error=params.data.on_error,
+                              desc="validation_count extract")
+        tmp.rename(scenarios)
+    pols = pipeline_eval.policies(params, Path("models"), names=set(POLICIES))
+    res = pipeline_eval.run_evaluation(params, scenarios, Path("models"), out / "metrics", out / "reports",
+                                       pols=pols, source=f"the first {args.count} synthetic validation scenarios")
+    summary = {kind: {name: {m: {k: round(v, 2) for k, v in res[kind][name][m].items()} for m in METRICS}
+                      for name in POLICIES} for kind in res}
+    for kind, table in summary.items():
+        for name, row in table.items():
+            print(f"{kind:8s} {name:18s}", " / ".join(f"{row[m]['mean']:.1f} ± {row[m]['std']:.1f}" for m in METRICS))
+    print(json.dumps({"count": args.count, "seeds": list(params.evaluate.seeds), **summary,
+                      "ordering": ordering(summary["idm"]), "wall_s": round(time.perf_counter() - t0, 1)}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
