@@ -34,8 +34,10 @@ from __future__ import annotations
 
 import ctypes.util
 import glob
+import logging
 import os
 import sys
+from pathlib import Path
 
 from pidt.errors import PidtError
 
@@ -43,6 +45,7 @@ ENV = "PIDT_MALLOC"
 MODES = ("auto", "jemalloc", "hugetlb", "system")
 TUNABLE = "glibc.malloc.hugetlb"
 JEMALLOC = "libjemalloc.so.2"
+log = logging.getLogger(__name__)
 # oversize_threshold:0 -- jemalloc gives blocks >= 8 MiB an arena of their own
 # that returns its pages at once (the same fault per execution as glibc);
 # dirty_decay_ms:-1 -- freed pages are kept for reuse, never returned;
@@ -125,14 +128,14 @@ def describe(environ, env: dict[str, str]) -> tuple[bool, str]:
     if f"{TUNABLE}=1" in tun:
         line = "glibc with transparent huge pages"
         try:
-            if "[never]" in open(THP_ENABLED).read():
-                line += " (but they are off here: " + THP_ENABLED + ")"
+            if "[never]" in Path(THP_ENABLED).read_text():
+                line += f" (but they are off here: {THP_ENABLED})"
         except OSError:
             pass
     else:
         line = "the system malloc as it is"
     if mode() == "auto":
-        return False, (line + f": {JEMALLOC} not found, XLA's temporaries are faulted in afresh; "
+        return False, (line + f": {JEMALLOC} not found, XLA's temporaries are mapped afresh at every execution; "
                        "`apt install libjemalloc2` makes a training step ~11 % faster (pidt.malloc)")
     return True, line + f" ({ENV}={mode()})"
 
@@ -146,9 +149,7 @@ def worker_environment() -> None:
     global _described
     env = worker_env(os.environ)
     if not _described:
-        import logging
-
         good, line = describe(os.environ, env)
-        logging.getLogger(__name__).log(logging.INFO if good else logging.WARNING, "workers' malloc: %s", line)
+        log.log(logging.INFO if good else logging.WARNING, "workers' malloc: %s", line)
         _described = True
     os.environ.update(env)
