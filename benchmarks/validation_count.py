@@ -10,9 +10,10 @@ synthetic generator's validation range (the first 64 are the pipeline's own vali
 the same generator seed, the same indices), through the evaluate stage's own code
 (pidt.pipeline_eval.run_evaluation). Validation only reports: nothing here chooses a lever.
 
-The scenarios and the full report (benchmark.md, per_scenario.csv, eval_*.json) go to
---out (default .validation_count/<count>/). Only for the synthetic default (data.womd.validation
-the generator's files): real WOMD has its own count.
+The scenarios and the full report (benchmark.md, per_scenario.csv, eval_*.json) go to --out
+(default .validation_count/<count>-seed<synth.seed>-rg<data.max_num_rg_points>/, kept for the
+next call). Only for the synthetic default (data.womd.validation the generator's files): real
+WOMD has its own count.
 
 Last line: {"count", "seeds", "idm": {policy: {metric: {"mean", "std"}}}, "playback": ...,
 "ordering": {"bc>dt": {"gap", "larger_std", "resolved"}, "dt>pidt": ...}, "wall_s"}.
@@ -44,7 +45,7 @@ def ordering(res: dict) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--count", type=int, default=256, help="validation scenarios, from the first")
-    ap.add_argument("--out", type=Path, help="default .validation_count/<count>")
+    ap.add_argument("--out", type=Path, help="default .validation_count/<count>-seed<S>-rg<N>")
     args = ap.parse_args(argv)
 
     from pidt import extract, pipeline_eval
@@ -57,7 +58,10 @@ def main(argv=None) -> int:
                          f"synthetic generator's {SYNTH_VALIDATION!r}: more scenarios of it cannot be generated")
     if args.count < 1:
         raise SystemExit(f"validation_count: --count {args.count}: must be >= 1")
-    out = args.out or Path(".validation_count") / str(args.count)
+    # The folder names what the scenarios depend on, so that another generator seed or
+    # extraction setting never reuses scenarios generated under the old one.
+    made_by = f"{args.count}-seed{params.synth.seed}-rg{params.data.max_num_rg_points}"
+    out = args.out or Path(".validation_count") / made_by
     t0 = time.perf_counter()
     tf_dir, scenarios = out / "tfrecords", out / "scenarios"
     if not scenarios.exists():  # generated once per count (renamed into place when complete)
