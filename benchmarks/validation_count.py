@@ -79,8 +79,9 @@ def main(argv=None) -> int:
                                        pols=pols, source=f"the first {args.count} synthetic validation scenarios")
     summary = {kind: {name: {m: {k: round(v, 2) for k, v in res[kind][name][m].items()} for m in METRICS}
                       for name in POLICIES} for kind in res}
-    for kind, table in summary.items():
-        for name, row in table.items():
+    for kind in summary:  # from the unrounded figures (rounding twice can move the last digit)
+        for name in POLICIES:
+            row = res[kind][name]
             print(f"{kind:8s} {name:18s}", " / ".join(f"{row[m]['mean']:.1f} ± {row[m]['std']:.1f}" for m in METRICS))
     print(json.dumps({"count": args.count, "seeds": list(params.evaluate.seeds), **summary,
                       "ordering": ordering(summary["idm"]), "wall_s": round(time.perf_counter() - t0, 1)}))
