@@ -15,13 +15,19 @@ The scenarios and the full report (benchmark.md, per_scenario.csv, eval_*.json) 
 next call). Only for the synthetic default (data.womd.validation the generator's files): real
 WOMD has its own count.
 
+--models DIR scores another run's models in the same layout (DIR/stage_one/{bc,dt}/seed-N,
+DIR/stage_two/seed-N, e.g. a folder of links to a dev_lever row's stage two) on the same
+scenarios; its report goes to --out/<DIR's name>/.
+
 Last line: {"count", "seeds", "idm": {policy: {metric: {"mean", "std"}}}, "playback": ...,
-"ordering": {"bc>dt": {"gap", "larger_std", "resolved"}, "dt>pidt": ...}, "wall_s"}.
+"ordering": {"bc>dt": {"gap", "larger_std", "resolved", "interval_95", "discordant",
+"interval_excludes_0"}, "dt>pidt": ...}, "wall_s"}.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import shutil
 import time
@@ -32,13 +38,20 @@ METRICS = ("offroad", "collision", "failure")
 SYNTH_VALIDATION = "data/synth/validation/*.tfrecord"
 
 
-def ordering(res: dict) -> dict:
-    """Each adjacent pair of BC > DT > PiDT (failure vs IDM): the gap, the larger std, resolved."""
+def ordering(res: dict, per_scenario: Path) -> dict:
+    """Each adjacent pair of BC > DT > PiDT (failure vs IDM): the gap, the larger seed std,
+    resolved (gap > std), and the paired scenario-bootstrap interval of the gap (pidt.stats)."""
+    from pidt.stats import paired_from_rows
+
+    with per_scenario.open() as f:
+        diffs = {(d.a, d.b): d for d in paired_from_rows(csv.DictReader(f), (("bc", "dt"), ("dt", "pidt")), "idm")}
     out = {}
     for hi, lo in (("bc", "dt"), ("dt", "pidt")):
         a, b = res[hi]["failure"], res[lo]["failure"]
-        gap, std = a["mean"] - b["mean"], max(a["std"], b["std"])
-        out[f"{hi}>{lo}"] = {"gap": round(gap, 2), "larger_std": round(std, 2), "resolved": bool(gap > std)}
+        gap, std, d = a["mean"] - b["mean"], max(a["std"], b["std"]), diffs[hi, lo]
+        out[f"{hi}>{lo}"] = {"gap": round(gap, 2), "larger_std": round(std, 2), "resolved": bool(gap > std),
+                             "interval_95": [round(d.low, 2), round(d.high, 2)], "discordant": d.discordant,
+                             "interval_excludes_0": d.excludes_zero}
     return out
 
 
@@ -46,6 +59,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--count", type=int, default=256, help="validation scenarios, from the first")
     ap.add_argument("--out", type=Path, help="default .validation_count/<count>-seed<S>-rg<N>")
+    ap.add_argument("--models", type=Path, default=Path("models"), help="the run's models (default: the pipeline's)")
     args = ap.parse_args(argv)
 
     from pidt import extract, pipeline_eval
@@ -58,6 +72,8 @@ def main(argv=None) -> int:
                          f"synthetic generator's {SYNTH_VALIDATION!r}: more scenarios of it cannot be generated")
     if args.count < 1:
         raise SystemExit(f"validation_count: --count {args.count}: must be >= 1")
+    if not (args.models / "stage_two").is_dir():
+        raise SystemExit(f"validation_count: --models {args.models}: no stage_two/ there (run dvc repro first)")
     # The folder names what the scenarios depend on, so that another generator seed or
     # extraction setting never reuses scenarios generated under the old one.
     made_by = f"{args.count}-seed{params.synth.seed}-rg{params.data.max_num_rg_points}"
@@ -74,8 +90,9 @@ def main(argv=None) -> int:
                               max_num_rg_points=params.data.max_num_rg_points, on_error=params.data.on_error,
                               desc="validation_count extract")
         tmp.rename(scenarios)
-    pols = pipeline_eval.policies(params, Path("models"), names=set(POLICIES))
-    res = pipeline_eval.run_evaluation(params, scenarios, Path("models"), out / "metrics", out / "reports",
+    report = out if args.models == Path("models") else out / args.models.resolve().name
+    pols = pipeline_eval.policies(params, args.models, names=set(POLICIES))
+    res = pipeline_eval.run_evaluation(params, scenarios, args.models, report / "metrics", report / "reports",
                                        pols=pols, source=f"the first {args.count} synthetic validation scenarios")
     summary = {kind: {name: {m: {k: round(v, 2) for k, v in res[kind][name][m].items()} for m in METRICS}
                       for name in POLICIES} for kind in res}
@@ -83,8 +100,9 @@ def main(argv=None) -> int:
         for name in POLICIES:
             row = res[kind][name]
             print(f"{kind:8s} {name:18s}", " / ".join(f"{row[m]['mean']:.1f} ± {row[m]['std']:.1f}" for m in METRICS))
-    print(json.dumps({"count": args.count, "seeds": list(params.evaluate.seeds), **summary,
-                      "ordering": ordering(summary["idm"]), "wall_s": round(time.perf_counter() - t0, 1)}))
+    order = ordering(summary["idm"], report / "reports" / "per_scenario.csv")
+    print(json.dumps({"count": args.count, "models": str(args.models), "seeds": list(params.evaluate.seeds), **summary,
+                      "ordering": order, "wall_s": round(time.perf_counter() - t0, 1)}))
     return 0
 
 

@@ -228,6 +228,12 @@ def test_run_evaluation_writes_seed_statistics_rows_and_reports(tmp_path, womd_d
     from pidt.fieldmetrics import LABELS
     assert f"| {LABELS[some]} ({classes[some]['num_scenarios']}) | PiDT + OIRL + HES + PHNN |" in md
     assert len(list((tmp_path / "reports" / "worst").glob("*.png"))) == 1
+    # The paired difference over the same scenarios: PiDT (its seeds' mean) minus the log expert.
+    paired = md[md.index("## Paired differences over scenarios (failure %)"):]
+    row = next(line for line in paired.splitlines()
+               if line.startswith("| PiDT + OIRL + HES + PHNN − Log expert | vs IDM agents |"))
+    diff = written["pidt"]["failure"]["mean"] - written["log_expert"]["failure"]["mean"]
+    assert f"| {diff:+.2f} |" in row and f" of {len(ids)} |" in row
 
 
 def test_packed_precisions_run_closed_loop(real):

@@ -19,6 +19,7 @@ from pidt import evaluate as E
 from pidt import report, runs
 from pidt.io import atomic_dir, atomic_write
 from pidt.scenario_store import read_scenario_dir
+from pidt.stats import paired_from_rows
 
 OTHERS = ("idm", "playback")
 log = logging.getLogger(__name__)
@@ -143,6 +144,8 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
                              sim.rollout_steps, extra)
         text += report.render_field_metrics(results, labels, scenario_info["route_paths"], len(parsed))
         text += report.render_by_intention(results, labels, params.adapt)
+        diffs = {o: paired_from_rows(rows, report.PAIRED_ROWS, o) for o in OTHERS}
+        text += report.render_paired(diffs, results, labels)
         (tmp / "benchmark.md").write_text(text)
         if params.evaluate.worst_n and worst_source is not None:
             save_worst_scenarios(tmp / "worst", parsed, worst_source, params.evaluate.worst_n, sim.init_steps)

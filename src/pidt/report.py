@@ -4,6 +4,7 @@ Tables I-III, the paper's numbers beside them."""
 from __future__ import annotations
 
 from pidt.evaluate import MIN_ROUTE_M
+from pidt.stats.paired import EPS
 
 # Paper numbers (mean, std): off-road %, collision %, kinematic infeasibility %, ADE m, route progress %.
 PAPER_TABLE2 = {  # vs IDM agents
@@ -275,3 +276,40 @@ def render_by_intention(results: dict, labels: dict, adapt) -> str:
         lines += table(f"Field metrics by intention: route and arrival — {title}", others, route)
         lines += table(f"Field metrics by intention: rules and score — {title}", others, RULE_TABLE)
     return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------
+# Paired differences over scenarios (pidt.stats.paired).
+
+# The ordering the paper's Table II shows, failure vs IDM: BC > DT > PiDT; then PiDT
+# against the two references.
+ORDERING_PAIRS = (("bc", "dt"), ("dt", "pidt"), ("bc", "pidt"))
+PAIRED_ROWS = ORDERING_PAIRS + (("constant_velocity", "pidt"), ("pidt", "log_expert"))
+
+
+def render_paired(diffs: dict, results: dict, labels: dict) -> str:
+    """diffs[others] = [PairedDifference]; results as `render` takes them (for the seed stds)."""
+    lines = []
+    for others, title in (("idm", "vs IDM agents"), ("playback", "vs log-playback agents")):
+        for d in diffs.get(others, []):
+            if not lines:
+                level = round(100 * d.level)
+                lines = [
+                    "## Paired differences over scenarios (failure %)",
+                    "",
+                    "Each pair drives the same scenarios: the difference of the seed-mean failure per "
+                    f"scenario, averaged, with its {level} % percentile-bootstrap interval over scenarios "
+                    "(pidt.stats.paired). The seed std is the training runs' spread; the interval is the "
+                    "scenario sample's. An ordering holds when the gap exceeds the larger seed std and "
+                    "the interval excludes 0.",
+                    "",
+                    f"| Pair | Agents | Difference (pp) | {level} % interval (pp) | Scenarios that differ "
+                    "| Gap > larger seed std | Interval excludes 0 |",
+                    "|---|---|---|---|---|---|---|",
+                ]
+            std = max(results[others][d.a][d.metric]["std"], results[others][d.b][d.metric]["std"])
+            gap_ok = "yes" if d.mean - std > EPS else "no"
+            lines.append(f"| {labels.get(d.a, d.a)} − {labels.get(d.b, d.b)} | {title} | {d.mean:+.2f} | "
+                         f"[{d.low:+.2f}, {d.high:+.2f}] | {d.discordant} of {d.num_scenarios} | "
+                         f"{gap_ok} ({d.mean:.2f} vs {std:.2f}) | {'yes' if d.excludes_zero else 'no'} |")
+    return "\n".join(lines + [""]) if lines else ""

@@ -1,0 +1,81 @@
+"""pidt.stats.paired: the paired difference of two policies over the same scenarios."""
+
+import numpy as np
+import pytest
+
+from pidt import report
+from pidt.stats import paired_difference, paired_from_rows
+
+
+def _events(n, failing, seeds=3):
+    x = np.zeros((seeds, n))
+    x[:, list(failing)] = 1.0
+    return x
+
+
+def test_identical_policies_differ_by_nothing():
+    a = _events(64, range(10))
+    d = paired_difference(a, a.copy())
+    assert (d.mean, d.low, d.high, d.discordant) == (0.0, 0.0, 0.0, 0)
+    assert not d.excludes_zero
+
+
+def test_a_clear_gap_excludes_zero_and_a_one_scenario_gap_does_not():
+    # b fails the first 10 scenarios; a those and 20 more: 20 of 100 scenarios apart
+    b = _events(100, range(10))
+    d = paired_difference(_events(100, range(30)), b)
+    assert d.mean == pytest.approx(20.0) and d.discordant == 20
+    assert 10.0 < d.low < 20.0 < d.high < 30.0 and d.excludes_zero
+    one = paired_difference(_events(100, range(11)), b)
+    assert one.mean == pytest.approx(1.0) and one.discordant == 1
+    assert one.low == 0.0 and not one.excludes_zero  # one scenario can be left out of a resample
+
+
+def test_only_discordant_scenarios_widen_the_interval():
+    # the same 2 pp gap: from 2 scenarios a fails alone, or from 10 against 8 the other way
+    clean = paired_difference(_events(100, range(2)), _events(100, []))
+    noisy = paired_difference(_events(100, range(10)), _events(100, range(10, 18)))
+    assert clean.mean == pytest.approx(noisy.mean) == pytest.approx(2.0)
+    assert noisy.discordant == 18 and (noisy.high - noisy.low) > 2 * (clean.high - clean.low)
+
+
+def test_seeds_enter_as_their_mean_and_the_interval_is_reproducible():
+    rng = np.random.default_rng(3)
+    a, b = rng.random((3, 50)) < 0.3, rng.random((2, 50)) < 0.2
+    d1, d2 = paired_difference(a, b, seed=7), paired_difference(a, b, seed=7)
+    assert d1 == d2
+    assert d1.mean == pytest.approx(100 * (a.mean(0) - b.mean(0)).mean())
+    assert d1.low <= d1.mean <= d1.high
+
+
+def test_a_pair_needs_the_same_scenarios():
+    with pytest.raises(ValueError, match="same, non-empty set"):
+        paired_difference(np.zeros((3, 5)), np.zeros((3, 6)))
+
+
+def test_rows_as_the_report_writes_them():
+    rows = []
+    for policy, seeds, failing in (("bc", (0, 1, 2), {0, 1, 2}), ("dt", (0, 1, 2), {0}),
+                                   ("log_expert", ("",), {0})):
+        for seed in seeds:
+            for others in ("idm", "playback"):
+                for i in range(8):
+                    rows.append({"policy": policy, "seed": seed, "others": others, "scenario_id": f"s{i}",
+                                 "failure": float(others == "idm" and i in failing)})
+    got = paired_from_rows(rows, (("bc", "dt"), ("dt", "pidt"), ("dt", "log_expert")), "idm")
+    assert [(d.a, d.b) for d in got] == [("bc", "dt"), ("dt", "log_expert")]  # no pidt: left out
+    assert got[0].mean == pytest.approx(25.0) and got[0].discordant == 2
+    assert got[1].mean == 0.0
+    assert paired_from_rows(rows, (("bc", "dt"),), "playback")[0].discordant == 0
+    with pytest.raises(ValueError, match="lack some of the 8 scenarios"):
+        paired_from_rows(rows[:-1], (("bc", "log_expert"),), "playback")
+
+
+def test_the_report_says_which_gaps_hold():
+    d = {"idm": [paired_difference(_events(100, range(30)), _events(100, range(10)), names=("bc", "dt"))]}
+    std = lambda s: {"failure": {"mean": 0.0, "std": s}}
+    text = report.render_paired(d, {"idm": {"bc": std(1.0), "dt": std(25.0)}}, {"bc": "BC", "dt": "DT"})
+    row = next(line for line in text.splitlines() if line.startswith("| BC − DT"))
+    assert "+20.00" in row and "20 of 100" in row
+    assert row.endswith("| no (20.00 vs 25.00) | yes |")
+    assert report.render_paired({}, {}, {}) == ""
