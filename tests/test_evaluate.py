@@ -231,7 +231,7 @@ def test_run_evaluation_writes_seed_statistics_rows_and_reports(tmp_path, womd_d
     # The paired difference over the same scenarios: PiDT (its seeds' mean) minus the log expert.
     paired = md[md.index("## Paired differences over scenarios (failure %)"):]
     row = next(line for line in paired.splitlines()
-               if line.startswith("| PiDT + OIRL + HES + PHNN − Log expert | vs IDM agents |"))
+               if line.startswith("| PiDT − Log expert | vs IDM agents |"))
     diff = written["pidt"]["failure"]["mean"] - written["log_expert"]["failure"]["mean"]
     assert f"| {diff:+.2f} |" in row and f" of {len(ids)} |" in row
 

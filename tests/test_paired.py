@@ -74,8 +74,9 @@ def test_rows_as_the_report_writes_them():
 def test_the_report_says_which_gaps_hold():
     d = {"idm": [paired_difference(_events(100, range(30)), _events(100, range(10)), names=("bc", "dt"))]}
     std = lambda s: {"failure": {"mean": 0.0, "std": s}}
-    text = report.render_paired(d, {"idm": {"bc": std(1.0), "dt": std(25.0)}}, {"bc": "BC", "dt": "DT"})
-    row = next(line for line in text.splitlines() if line.startswith("| BC − DT"))
+    text = report.render_paired(d, {"idm": {"bc": std(1.0), "dt": std(25.0)}},
+                                {"bc": "BC (no return-to-go)", "dt": "DT (stage one)"})
+    row = next(line for line in text.splitlines() if line.startswith("| BC − DT | vs IDM agents |"))  # short names
     assert "+20.00" in row and "20 of 100" in row
     assert row.endswith("| no (20.00 vs 25.00) | yes |")
     assert report.render_paired({}, {}, {}) == ""

@@ -285,10 +285,15 @@ def render_by_intention(results: dict, labels: dict, adapt) -> str:
 # against the two references.
 ORDERING_PAIRS = (("bc", "dt"), ("dt", "pidt"), ("bc", "pidt"))
 PAIRED_ROWS = ORDERING_PAIRS + (("constant_velocity", "pidt"), ("pidt", "log_expert"))
+# Short names for the pair column (the full labels carry the run's switches).
+PAIR_NAMES = {"bc": "BC", "dt": "DT", "pidt": "PiDT", "constant_velocity": "Constant velocity",
+              "log_expert": "Log expert"}
 
 
 def render_paired(diffs: dict, results: dict, labels: dict) -> str:
-    """diffs[others] = [PairedDifference]; results as `render` takes them (for the seed stds)."""
+    """diffs[others] = [PairedDifference]; results as `render` takes them (for the seed stds);
+    labels name policies PAIR_NAMES does not."""
+    name = lambda p: PAIR_NAMES.get(p, labels.get(p, p))
     lines = []
     for others, title in (("idm", "vs IDM agents"), ("playback", "vs log-playback agents")):
         for d in diffs.get(others, []):
@@ -309,7 +314,7 @@ def render_paired(diffs: dict, results: dict, labels: dict) -> str:
                 ]
             std = max(results[others][d.a][d.metric]["std"], results[others][d.b][d.metric]["std"])
             gap_ok = "yes" if d.mean - std > EPS else "no"
-            lines.append(f"| {labels.get(d.a, d.a)} − {labels.get(d.b, d.b)} | {title} | {d.mean:+.2f} | "
+            lines.append(f"| {name(d.a)} − {name(d.b)} | {title} | {d.mean:+.2f} | "
                          f"[{d.low:+.2f}, {d.high:+.2f}] | {d.discordant} of {d.num_scenarios} | "
                          f"{gap_ok} ({d.mean:.2f} vs {std:.2f}) | {'yes' if d.excludes_zero else 'no'} |")
     return "\n".join(lines + [""]) if lines else ""
