@@ -80,3 +80,18 @@ def test_the_report_says_which_gaps_hold():
     assert "+20.00" in row and "20 of 100" in row
     assert row.endswith("| no (20.00 vs 25.00) | yes |")
     assert report.render_paired({}, {}, {}) == ""
+
+
+def test_many_scenarios_resample_in_chunks_with_the_same_interval(monkeypatch):
+    """A chunk of resamples at a time (memory bounded for a whole WOMD split): the interval
+    is the bootstrap's either way, within its Monte Carlo noise."""
+    from pidt.stats import paired
+
+    rng = np.random.default_rng(0)
+    a, b = (rng.random((3, 2000)) < 0.2).astype(float), (rng.random((3, 2000)) < 0.15).astype(float)
+    whole = paired_difference(a, b, num_resamples=2000)
+    monkeypatch.setattr(paired, "CHUNK", 2000 * 7)  # 7 resamples per chunk, the last one shorter
+    chunked = paired_difference(a, b, num_resamples=2000)
+    assert chunked.mean == whole.mean
+    assert chunked.low == pytest.approx(whole.low, abs=0.3) and chunked.high == pytest.approx(whole.high, abs=0.3)
+    assert whole.low > 0  # a 5 pp gap on 2000 scenarios

@@ -23,6 +23,8 @@ import dataclasses
 import numpy as np
 
 EPS = 1e-9  # pp: sums of seed means (thirds) leave rounding residue where a difference is 0
+CHUNK = 1 << 22  # resampled indices held at once: a few tens of MB for any scenario count
+
 
 @dataclasses.dataclass(frozen=True)
 class PairedDifference:
@@ -57,7 +59,9 @@ def paired_difference(a: np.ndarray, b: np.ndarray, *, names=("a", "b"), metric:
     d = a.mean(0) - b.mean(0)  # [N]
     n = d.shape[0]
     rng = np.random.default_rng(seed)
-    means = d[rng.integers(0, n, (num_resamples, n))].mean(1)
+    rows = max(1, CHUNK // n)  # whole WOMD validation (44k scenarios) x 10k resamples would be 3.5 GB at once
+    means = np.concatenate([d[rng.integers(0, n, (min(rows, num_resamples - i), n))].mean(1)
+                            for i in range(0, num_resamples, rows)])
     tail = (1.0 - level) / 2.0
     low, high = np.quantile(means, [tail, 1.0 - tail])
     return PairedDifference(a=names[0], b=names[1], metric=metric, mean=100.0 * float(d.mean()),
