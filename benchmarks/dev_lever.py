@@ -28,12 +28,17 @@ Dev scenarios: the first --dev-count (64) of the synthetic generator's dev range
 --dev GLOB scores WOMD tf.Example files instead. Never the validation split: the
 levers are chosen here.
 
-Last line: {"tag", "sets", "seeds", "idm": {metric: {"mean", "std", "per_seed"}}, "playback": ..., "train_s"}.
+Each scenario's result goes to .dev_lever/<tag>/per_scenario-<count>.csv (policy = the tag),
+which `benchmarks/paired.py` compares between rows on the same scenarios.
+
+Last line: {"tag", "sets", "seeds", "idm": {metric: {"mean", "std", "per_seed"}}, "playback": ..., "train_s",
+"per_scenario"}.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import hashlib
 import json
 import shutil
@@ -42,6 +47,8 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+
+from pidt.io import atomic_write
 
 WORK = Path(".dev_lever")
 DATA_KEYS = ("rollout", "obs", "reward", "sim")  # sections the expert episodes depend on
@@ -142,12 +149,15 @@ def main(argv=None) -> int:
                 else _baseline_policies(args.row, params, seeds, edir, args.tag) if args.row
                 else _stage_two_policies(params, seeds, edir, args.tag, Path(args.stage_one)) if args.stage_two
                 else _stage_one_policies(params, variant, seeds, edir, args.tag))
+    scenario_rows = []  # per (seed, agents, scenario): what benchmarks/paired.py compares
     for seed, builder, weights, seconds in policies:
         train_s.append(seconds)
         for others in per_seed:
             r = E.evaluate_scenarios(builder, weights, dev, others=others)
             row = {k: v for k, v in E.aggregate(r).items() if k in METRICS}  # % and m, as evaluate reports
             per_seed[others].append(row)
+            scenario_rows += [{"policy": args.tag, "seed": seed, "others": others, "scenario_id": s.scenario_id,
+                               **{k: float(r[k][i]) for k in E.SCENARIO_KEYS if k in r}} for i, s in enumerate(dev)]
             print(f"{args.tag} seed {seed} vs {others}: " + ", ".join(f"{k} {v:.1f}" for k, v in row.items()),
                   flush=True)
     out = {"tag": args.tag, "sets": args.sets, "row": args.row, "stage_two": args.stage_two, "seeds": seeds, "num_dev": len(dev),
@@ -155,6 +165,13 @@ def main(argv=None) -> int:
     for others, rows in per_seed.items():
         out[others] = {k: {"mean": round(v["mean"], 2), "std": round(v["std"], 2),
                            "per_seed": [round(r[k], 2) for r in rows]} for k, v in E.mean_std(rows).items()}
+    rows_path = WORK / args.tag / f"per_scenario-{len(dev)}.csv"
+    rows_path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(rows_path) as f:
+        writer = csv.DictWriter(f, fieldnames=list(scenario_rows[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(scenario_rows)
+    out["per_scenario"] = str(rows_path)
     print(json.dumps(out))
     return 0
 

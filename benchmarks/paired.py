@@ -1,0 +1,70 @@
+"""Paired differences between policies on the same scenarios, from per-scenario rows.
+
+    python benchmarks/paired.py reports/per_scenario.csv                  # the report's pairs
+    python benchmarks/paired.py .dev_lever/bc0/per_scenario-128.csv .dev_lever/dt0/per_scenario-128.csv \
+        --pairs bc0:dt0                                                    # two dev_lever rows
+
+Reads one or more per-scenario CSVs (the evaluate stage's reports/per_scenario.csv, a
+dev_lever row's .dev_lever/<tag>/per_scenario-<count>.csv, where the policy is the tag) and
+gives, for each pair a:b, the difference of a's and b's rates on the same scenarios with
+its 95 % percentile-bootstrap interval over scenarios (pidt.stats.paired, the same numbers
+as benchmark.md's section). Without --pairs: the report's pairs (BC - DT, DT - PiDT,
+BC - PiDT, constant velocity - PiDT, PiDT - log expert) that the rows hold.
+
+Last line: {"metric", "pairs": [{"a", "b", "others", "mean", "low", "high", "discordant",
+"num_scenarios", "excludes_zero"}]}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("rows", nargs="+", type=Path, help="per-scenario CSV files")
+    ap.add_argument("--pairs", help="a:b[,c:d...] policy names (default: the report's pairs)")
+    ap.add_argument("--others", default="idm,playback", help="agent kinds (default idm,playback)")
+    ap.add_argument("--metric", default="failure")
+    args = ap.parse_args(argv)
+
+    from pidt import report
+    from pidt.stats import paired_from_rows
+
+    rows = []
+    for path in args.rows:
+        if not path.is_file():
+            raise SystemExit(f"paired: {path}: no such file")
+        with path.open() as f:
+            got = list(csv.DictReader(f))
+        if got and args.metric not in got[0]:
+            raise SystemExit(f"paired: {path}: no column {args.metric!r}")
+        rows += got
+    pairs = (tuple(p.split(":", 1)) for p in args.pairs.split(",")) if args.pairs else report.PAIRED_ROWS
+    pairs = [tuple(p) for p in pairs]
+    if any(len(p) != 2 or not all(p) for p in pairs):
+        raise SystemExit(f"paired: --pairs {args.pairs!r}: expected a:b[,c:d...]")
+    known = {r["policy"] for r in rows}
+    if args.pairs and (missing := sorted({x for p in pairs for x in p} - known)):
+        raise SystemExit(f"paired: no rows of policy {', '.join(missing)} (the rows hold {', '.join(sorted(known))})")
+    out = []
+    for others in args.others.split(","):
+        try:
+            diffs = paired_from_rows(rows, pairs, others, args.metric)
+        except ValueError as exc:  # rows of different scenario sets
+            raise SystemExit(f"paired: {exc}") from None
+        for d in diffs:
+            print(f"{d.a} - {d.b} vs {others}: {d.mean:+.2f} pp [{d.low:+.2f}, {d.high:+.2f}], "
+                  f"{d.discordant} of {d.num_scenarios} scenarios differ")
+            out.append({"a": d.a, "b": d.b, "others": others, "mean": round(d.mean, 2), "low": round(d.low, 2),
+                        "high": round(d.high, 2), "discordant": d.discordant, "num_scenarios": d.num_scenarios,
+                        "excludes_zero": d.excludes_zero})
+    print(json.dumps({"metric": args.metric, "pairs": out}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
