@@ -274,6 +274,7 @@ stages:
       - src/pidt/data
       - src/pidt/models
       - src/pidt/sim
+      - src/pidt/stats
       - src/pidt/womd
       - src/pidt/baselines
       - src/pidt/env
