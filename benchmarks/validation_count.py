@@ -17,7 +17,7 @@ WOMD has its own count.
 
 --models DIR scores another run's models in the same layout (DIR/stage_one/{bc,dt}/seed-N,
 DIR/stage_two/seed-N, e.g. a folder of links to a dev_lever row's stage two) on the same
-scenarios; its report goes to --out/<DIR's name>/.
+scenarios; its report goes to --out/models-<DIR's name>/.
 
 Last line: {"count", "seeds", "idm": {policy: {metric: {"mean", "std"}}}, "playback": ...,
 "ordering": {"bc>dt": {"gap", "larger_std", "resolved", "interval_95", "discordant",
@@ -90,7 +90,8 @@ def main(argv=None) -> int:
                               max_num_rg_points=params.data.max_num_rg_points, on_error=params.data.on_error,
                               desc="validation_count extract")
         tmp.rename(scenarios)
-    report = out if args.models == Path("models") else out / args.models.resolve().name
+    # another run's report beside the pipeline's, never inside the scenarios' folders
+    report = out if args.models == Path("models") else out / f"models-{args.models.resolve().name}"
     pols = pipeline_eval.policies(params, args.models, names=set(POLICIES))
     res = pipeline_eval.run_evaluation(params, scenarios, args.models, report / "metrics", report / "reports",
                                        pols=pols, source=f"the first {args.count} synthetic validation scenarios")

@@ -294,27 +294,27 @@ def render_paired(diffs: dict, results: dict, labels: dict) -> str:
     """diffs[others] = [PairedDifference]; results as `render` takes them (for the seed stds);
     labels name policies PAIR_NAMES does not."""
     name = lambda p: PAIR_NAMES.get(p, labels.get(p, p))
-    lines = []
+    rows = []
     for others, title in (("idm", "vs IDM agents"), ("playback", "vs log-playback agents")):
         for d in diffs.get(others, []):
-            if not lines:
-                level = round(100 * d.level)
-                lines = [
-                    "## Paired differences over scenarios (failure %)",
-                    "",
-                    "Each pair drives the same scenarios: the difference of the seed-mean failure per "
-                    f"scenario, averaged, with its {level} % percentile-bootstrap interval over scenarios "
-                    "(pidt.stats.paired). The seed std is the training runs' spread; the interval is the "
-                    "scenario sample's. An ordering holds when the gap exceeds the larger seed std and "
-                    "the interval excludes 0.",
-                    "",
-                    f"| Pair | Agents | Difference (pp) | {level} % interval (pp) | Scenarios that differ "
-                    "| Gap > larger seed std | Interval excludes 0 |",
-                    "|---|---|---|---|---|---|---|",
-                ]
             std = max(results[others][d.a][d.metric]["std"], results[others][d.b][d.metric]["std"])
             gap_ok = "yes" if d.mean - std > EPS else "no"
-            lines.append(f"| {name(d.a)} − {name(d.b)} | {title} | {d.mean:+.2f} | "
-                         f"[{d.low:+.2f}, {d.high:+.2f}] | {d.discordant} of {d.num_scenarios} | "
-                         f"{gap_ok} ({d.mean:.2f} vs {std:.2f}) | {'yes' if d.excludes_zero else 'no'} |")
-    return "\n".join(lines + [""]) if lines else ""
+            rows.append(f"| {name(d.a)} − {name(d.b)} | {title} | {d.mean:+.2f} | "
+                        f"[{d.low:+.2f}, {d.high:+.2f}] | {d.discordant} of {d.num_scenarios} | "
+                        f"{gap_ok} ({d.mean:.2f} vs {std:.2f}) | {'yes' if d.excludes_zero else 'no'} |")
+    if not rows:
+        return ""
+    level = round(100 * next(d for ds in diffs.values() for d in ds).level)
+    return "\n".join([
+        "## Paired differences over scenarios (failure %)",
+        "",
+        "Each pair drives the same scenarios: the difference of the seed-mean failure per "
+        f"scenario, averaged, with its {level} % percentile-bootstrap interval over scenarios "
+        "(pidt.stats.paired). The seed std is the training runs' spread; the interval is the "
+        "scenario sample's. An ordering holds when the gap exceeds the larger seed std and "
+        "the interval excludes 0.",
+        "",
+        f"| Pair | Agents | Difference (pp) | {level} % interval (pp) | Scenarios that differ "
+        "| Gap > larger seed std | Interval excludes 0 |",
+        "|---|---|---|---|---|---|---|",
+        *rows, ""])
