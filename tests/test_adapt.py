@@ -231,6 +231,30 @@ def test_exploration_drives_against_the_agents_of_explore_others(prepared):
     assert not np.allclose(idm["obs.objects"], log["obs.objects"])
 
 
+def test_exploration_noise_perturbs_the_executed_action_and_labels_it(prepared):
+    """adapt.explore_noise: the same policy explores the same scenario, but its
+    executed actions carry the AR(1) offset (within the bicycle's bounds), the
+    policy labels are those executed actions, and a rerun draws the same noise."""
+    from pidt import episodes
+
+    tmp, _ = prepared
+    full = _full(prepared)
+    noisy = _params(explore_noise={"accel": 1.0, "curvature": 0.02})
+    st = _run(prepared, "explore-noise", params=noisy)
+    uid = next(u for u in st.traj["uids"] if st.episodes[str(u)]["origin"] == "policy")
+    assert full["episodes"][str(uid)] == st.episodes[str(uid)]  # the same scenario
+    read = lambda name: episodes.decode_episode((tmp / name / "episodes" / f"{uid:07d}.rec").read_bytes())[0]
+    ep, clean = read("explore-noise"), read("full")
+    np.testing.assert_array_equal(ep["obs.sdc"][0], clean["obs.sdc"][0])
+    np.testing.assert_array_equal(ep["target"], ep["action"])  # policy labels: the executed action
+    assert np.abs(ep["action"][:, 0] - clean["action"][:, 0]).mean() > 0.3  # m/s^2, sigma 1
+    assert np.abs(ep["action"]).max(0).tolist() <= [6.0, 0.3]  # the bicycle's bounds
+    again = _run(prepared, "explore-noise-again", params=noisy)
+    assert again.history == st.history
+    np.testing.assert_array_equal(read("explore-noise-again")["action"], ep["action"])
+    assert adapt.explore_noise_args(_params().adapt.explore_noise, 0, 1, ["a"]) == {}  # sigma 0: the paper's
+
+
 def test_run_interrupted_inside_a_round_resumes_to_the_same_result(prepared, monkeypatch):
     """Killed after round 2's training saved its checkpoint but before the
     loop state of round 2 was written: the rerun drops that checkpoint,

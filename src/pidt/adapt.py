@@ -107,6 +107,19 @@ def phnn_supervised_where_executed(batch: dict) -> dict:
     return {**batch, "future_mask": batch["future_mask"] & same[..., None]}
 
 
+def explore_noise_args(noise, seed: int, round_index: int, scenario_ids) -> dict:
+    """expert_episodes' noise arguments for one round's explorations
+    (adapt.explore_noise): none while both sigmas are 0 (the paper), else a
+    key per (noise seed, training seed, round, scenario), so reruns and
+    resumed runs draw the same noise."""
+    if noise.accel == 0.0 and noise.curvature == 0.0:
+        return {}
+    keys = np.stack([expert.noise_key(noise.seed, f"{sid}/explore-seed-{seed}", round_index)
+                     for sid in scenario_ids])
+    return {"noise_keys": keys, "noise_scale": np.ones(len(scenario_ids), np.float32),
+            "explore_noise": (noise.accel, noise.curvature, noise.correlation)}
+
+
 def explores(params, first_scenario: int) -> bool:
     return params.adapt.oirl and first_scenario >= params.adapt.num_scenarios // 2
 
@@ -350,7 +363,8 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 parsed = [scenarios[sid] for sid in batch_ids]
                 padded = parsed + [parsed[-1]] * (size - len(parsed))
                 out = expert.expert_episodes(stack_scenarios([x.scenario for x in padded]), p, builder, weights,
-                                             others=a.explore_others, policy_labels=a.explore_labels)
+                                             others=a.explore_others, policy_labels=a.explore_labels,
+                                             **explore_noise_args(a.explore_noise, seed, r, [x.scenario_id for x in padded]))
                 for x, ep in zip(parsed, episodes.split_batch(out, len(parsed))):
                     uid = st.next_uid
                     st.next_uid += 1

@@ -484,6 +484,20 @@ class Hes(Section):
 
 
 @dataclass(frozen=True)
+class ExploreNoise(Section):
+    # Action noise of the exploration rollouts (the paper: none; Online DT
+    # explores with a stochastic policy). An AR(1) Gaussian offset, per
+    # episode, on the executed (accel, curvature) action, so that one
+    # scenario's explorations differ and the hindsight returns can tell the
+    # DT which actions paid; the DT's context holds the executed action.
+    # sigma 0 = off (the paper's deterministic explorations).
+    accel: float = param(0.0, min=0.0)  # sigma, m/s^2
+    curvature: float = param(0.0, min=0.0)  # sigma, 1/m
+    correlation: float = param(0.9, min=0.0, lt=1.0)  # AR(1) coefficient per 0.1 s step
+    seed: int = param(0, min=0)
+
+
+@dataclass(frozen=True)
 class Adapt(Section):
     # Stage two, the paper's Algorithm 1. The switches make each row of the
     # paper's Table I one `dvc exp run -S adapt.hes=false ...`.
@@ -516,6 +530,7 @@ class Adapt(Section):
     # num_scenarios episodes only, and HES): measured to undo stage one
     # (docs/model.md, o rows).
     offline_ratio: float = param(0.5, min=0.0, max=1.0)
+    explore_noise: ExploreNoise = field(default_factory=ExploreNoise)
     hes: Hes = field(default_factory=Hes)
     # Seeds run side by side in this many worker processes, each pinned to
     # its own cores (pidt.parallel, as train.parallel_runs); 1 = one after another.

@@ -101,11 +101,35 @@ def _noisy(actor_output, noise: Noise, key, scale):
     return agents.Actor(init, step)
 
 
+def _perturbed_policy(actor: agents.Actor, dynamics, key, sigma, rho: float, scale) -> agents.Actor:
+    """A policy actor (pidt.policy.policy_actor) whose SDC action gets an AR(1)
+    Gaussian offset, eps_{t+1} = rho eps_t + sqrt(1 - rho^2) sigma n_t, before
+    the bicycle's bounds; the policy's carry keeps the executed action as its
+    previous action, as the episode records it."""
+    bound = jnp.array([dynamics.max_accel, dynamics.max_steering], jnp.float32)
+
+    def init(state):
+        return actor.init(state), key, jnp.zeros((2,), jnp.float32)
+
+    def step(state, carry):
+        inner, k, eps = carry
+        out, inner = actor.step(state, inner)
+        k, sub = jax.random.split(k)
+        eps = rho * eps + np.sqrt(1.0 - rho**2) * scale * sigma * jax.random.normal(sub, (2,))
+        applied = jnp.clip(inner.prev_action + eps, -bound, bound)
+        per_object = jnp.where(out.controlled[:, None], applied[None], 0.0)
+        out = agents.dynamics_output(state, dynamics, per_object, out.action_valid, out.controlled)
+        return out, (inner.replace(prev_action=applied), k, eps)
+
+    return agents.Actor(init, step)
+
+
 def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_candidates: int,
                init_steps: int, num_steps: int, future_steps: int, max_edge_points: int,
                actor_builder=None, expert: str = "log_inverse",
                tracking: agents.TrackingParams = agents.TrackingParams(), noise: Noise = Noise(),
-               policy_labels: str = "policy", label_reference: str = "time", place_window: int = 30):
+               policy_labels: str = "policy", label_reference: str = "time", place_window: int = 30,
+               explore_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)):
     """A function (Scenario, policy_params, noise_key, noise_scale) -> episode
     dict for ONE scenario (vmap it).
 
@@ -117,7 +141,9 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
     `noise` x noise_scale (keyed by noise_key, class Noise); the episode's
     "target" is always the unperturbed expert's action at each visited
     state, "action" what was executed (for noise-free experts the two are
-    equal).  For policy
+    equal).  For policy episodes a noise_key switches on explore_noise
+    (sigma accel, sigma curvature, AR(1) rho; adapt.explore_noise) x
+    noise_scale on the policy's executed action (_perturbed_policy).  For policy
     episodes, policy_labels "policy" makes the target the policy's own action
     (the paper: the DT learns which actions earned which return); "expert"
     labels each visited state with the expert's action instead (DAgger).
@@ -156,6 +182,14 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
         state = reset(scenario, max_edge_points, init_steps)
         if actor_builder is not None:
             sdc_actor = actor_builder(policy_params)
+            if noise_key is not None:
+                if not bicycle:
+                    raise ValueError("adapt.explore_noise: needs the bicycle dynamics (rollout.dynamics)")
+                # the dynamics the policy itself applies its action through (DTPolicy.dynamics)
+                sdc_actor = _perturbed_policy(sdc_actor, getattr(actor_builder, "dynamics", dynamics),
+                                              jax.random.wrap_key_data(noise_key),
+                                              jnp.asarray(explore_noise[:2], jnp.float32), explore_noise[2],
+                                              noise_scale)
         elif noise_key is not None and bicycle and expert == "tracking":
             sdc_actor = _noisy(expert_output, noise, jax.random.wrap_key_data(noise_key), noise_scale)
         else:
@@ -221,13 +255,16 @@ def _compiled(key, noisy: bool):
 
 
 def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=None, others=None,
-                    noise_keys=None, noise_scale=None, policy_labels: str = "policy") -> dict:
+                    noise_keys=None, noise_scale=None, policy_labels: str = "policy",
+                    explore_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict:
     """Runs episodes for a batched Scenario [B]; returns numpy arrays [B, ...].
 
     Expert by default; with `actor_builder` (hashable, e.g. a
     pidt.closed_loop.DTPolicy) the SDC is driven by actor_builder(policy_params).
     noise_keys [B, 2] uint32 key data and noise_scale [B] switch on the
-    expert's action noise (rollout.noise) per scenario.
+    expert's action noise (rollout.noise) per scenario, or with
+    `actor_builder` the policy's (explore_noise: sigma accel, sigma
+    curvature, AR(1) rho).
     """
     ro, sim = params.rollout, params.sim
     key = (
@@ -248,6 +285,7 @@ def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=No
         ("policy_labels", policy_labels),
         ("label_reference", ro.tracking.label_reference),
         ("place_window", ro.tracking.place_window_steps),
+        ("explore_noise", tuple(float(v) for v in explore_noise)),
     )
     if noise_keys is None:
         out = _compiled(key, False)(batch_scenario, policy_params)
