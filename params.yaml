@@ -158,6 +158,7 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
     curvature: 0.0         # sigma, 1/m
     correlation: 0.9       # AR(1) coefficient per 0.1 s step
     seed: 0
+    copies: 1              # explorations per scenario, each with its own noise (needs a sigma > 0)
   hes:                     # hybrid experience sampling (Sec. IV-C)
     enabled: true
     capacity: 512          # windows in each of D_single / D_overall

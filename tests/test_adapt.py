@@ -127,6 +127,20 @@ def test_offline_uids_read_the_expert_episode_as_stored(tmp_path):
     assert not store.cache  # not kept beside the expert source's own cache
 
 
+def test_exploration_copies_need_noise_and_keep_the_fills():
+    """adapt.explore_noise.copies: copies of a scenario's exploration without
+    noise would be one episode several times (refused); with noise they enlarge
+    the fills that drain D_trans, not their number (the default's 4 fills x
+    100 steps stay 400 steps)."""
+    from pidt.config import ConfigError
+
+    with pytest.raises(ConfigError, match="adapt.explore_noise.copies"):
+        _params(explore_noise={"copies": 2})
+    one = _params(num_scenarios=48, buffer_transitions=1280, explore_noise={"accel": 1.0})
+    two = _params(num_scenarios=48, buffer_transitions=1280, explore_noise={"accel": 1.0, "copies": 2})
+    assert adapt.count_fills(one) == adapt.count_fills(two) == 4
+
+
 def test_offline_and_hes_shares_must_leave_room():
     from pidt.config import ConfigError
 
@@ -234,12 +248,13 @@ def test_exploration_drives_against_the_agents_of_explore_others(prepared):
 def test_exploration_noise_perturbs_the_executed_action_and_labels_it(prepared):
     """adapt.explore_noise: the same policy explores the same scenario, but its
     executed actions carry the AR(1) offset (within the bicycle's bounds), the
-    policy labels are those executed actions, and a rerun draws the same noise."""
+    policy labels are those executed actions, a second copy of the scenario's
+    exploration draws other noise, and a rerun draws the same noise."""
     from pidt import episodes
 
     tmp, _ = prepared
     full = _full(prepared)
-    noisy = _params(explore_noise={"accel": 1.0, "curvature": 0.02})
+    noisy = _params(explore_noise={"accel": 1.0, "curvature": 0.02, "copies": 2})
     st = _run(prepared, "explore-noise", params=noisy)
     uid = next(u for u in st.traj["uids"] if st.episodes[str(u)]["origin"] == "policy")
     assert full["episodes"][str(uid)] == st.episodes[str(uid)]  # the same scenario
@@ -249,6 +264,12 @@ def test_exploration_noise_perturbs_the_executed_action_and_labels_it(prepared):
     np.testing.assert_array_equal(ep["target"], ep["action"])  # policy labels: the executed action
     assert np.abs(ep["action"][:, 0] - clean["action"][:, 0]).mean() > 0.3  # m/s^2, sigma 1
     assert np.abs(ep["action"]).max(0).tolist() <= [6.0, 0.3]  # the bicycle's bounds
+    copies = [u for u in st.traj["uids"] if st.episodes[str(u)] == st.episodes[str(uid)]]
+    assert len(copies) == 2 and copies[0] == uid  # copy 0 first: the keys of a single exploration
+    other = episodes.decode_episode(
+        (tmp / "explore-noise" / "episodes" / f"{copies[1]:07d}.rec").read_bytes())[0]
+    np.testing.assert_array_equal(other["obs.sdc"][0], ep["obs.sdc"][0])
+    assert not np.allclose(other["action"], ep["action"])
     again = _run(prepared, "explore-noise-again", params=noisy)
     assert again.history == st.history
     np.testing.assert_array_equal(read("explore-noise-again")["action"], ep["action"])

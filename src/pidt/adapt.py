@@ -107,14 +107,15 @@ def phnn_supervised_where_executed(batch: dict) -> dict:
     return {**batch, "future_mask": batch["future_mask"] & same[..., None]}
 
 
-def explore_noise_args(noise, seed: int, round_index: int, scenario_ids) -> dict:
+def explore_noise_args(noise, seed: int, round_index: int, scenario_ids, copy: int = 0) -> dict:
     """expert_episodes' noise arguments for one round's explorations
     (adapt.explore_noise): none while both sigmas are 0 (the paper), else a
-    key per (noise seed, training seed, round, scenario), so reruns and
+    key per (noise seed, training seed, round, scenario, copy), so reruns and
     resumed runs draw the same noise."""
     if noise.accel == 0.0 and noise.curvature == 0.0:
         return {}
-    keys = np.stack([expert.noise_key(noise.seed, f"{sid}/explore-seed-{seed}", round_index)
+    tag = f"/copy-{copy}" if copy else ""  # copy 0: the keys of a single exploration
+    keys = np.stack([expert.noise_key(noise.seed, f"{sid}/explore-seed-{seed}{tag}", round_index)
                      for sid in scenario_ids])
     return {"noise_keys": keys, "noise_scale": np.ones(len(scenario_ids), np.float32),
             "explore_noise": (noise.accel, noise.curvature, noise.correlation)}
@@ -133,7 +134,8 @@ def episode_steps(params) -> int:
 def count_fills(params) -> int:
     steps, fills = 0, 0
     for start, end in rounds(params):
-        steps += (end - start) * episode_steps(params) * (2 if explores(params, start) else 1)
+        explorations = params.adapt.explore_noise.copies if explores(params, start) else 0
+        steps += (end - start) * episode_steps(params) * (1 + explorations)
         if steps >= params.adapt.buffer_transitions:
             fills, steps = fills + 1, 0
     return fills
@@ -362,21 +364,26 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 size = params.rollout.batch_size
                 parsed = [scenarios[sid] for sid in batch_ids]
                 padded = parsed + [parsed[-1]] * (size - len(parsed))
-                out = expert.expert_episodes(stack_scenarios([x.scenario for x in padded]), p, builder, weights,
-                                             others=a.explore_others, policy_labels=a.explore_labels,
-                                             **explore_noise_args(a.explore_noise, seed, r, [x.scenario_id for x in padded]))
-                for x, ep in zip(parsed, episodes.split_batch(out, len(parsed))):
-                    uid = st.next_uid
-                    st.next_uid += 1
-                    info[uid] = {"origin": "policy", "scenario_id": x.scenario_id}
-                    store.put_policy(uid, ep, x.scenario_id)
-                    new_uids.append(uid)
-                n = len(parsed)
+                n, outs = len(parsed), []
+                for copy in range(a.explore_noise.copies):  # copies > 1: other noise, same scenarios
+                    out = expert.expert_episodes(
+                        stack_scenarios([x.scenario for x in padded]), p, builder, weights,
+                        others=a.explore_others, policy_labels=a.explore_labels,
+                        **explore_noise_args(a.explore_noise, seed, r, [x.scenario_id for x in padded], copy))
+                    for x, ep in zip(parsed, episodes.split_batch(out, n)):
+                        uid = st.next_uid
+                        st.next_uid += 1
+                        info[uid] = {"origin": "policy", "scenario_id": x.scenario_id}
+                        store.put_policy(uid, ep, x.scenario_id)
+                        new_uids.append(uid)
+                    outs.append({k: out[k][:n] for k in ("reward", "metric.offroad", "metric.overlap",
+                                                         "metric.log_divergence")})
+                out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
                 round_log = {
-                    "explore/return": float(out["reward"][:n].sum(1).mean()),
-                    "explore/offroad_rate": float((out["metric.offroad"][:n, 1:] > 0).mean()),
-                    "explore/overlap_rate": float((out["metric.overlap"][:n, 1:] > 0).mean()),
-                    "explore/log_divergence": float(out["metric.log_divergence"][:n, 1:].mean()),
+                    "explore/return": float(out["reward"].sum(1).mean()),
+                    "explore/offroad_rate": float((out["metric.offroad"][:, 1:] > 0).mean()),
+                    "explore/overlap_rate": float((out["metric.overlap"][:, 1:] > 0).mean()),
+                    "explore/log_divergence": float(out["metric.log_divergence"][:, 1:].mean()),
                 }
             for uid in new_uids:
                 trans.add(uid, steps)

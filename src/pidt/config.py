@@ -495,6 +495,15 @@ class ExploreNoise(Section):
     curvature: float = param(0.0, min=0.0)  # sigma, 1/m
     correlation: float = param(0.9, min=0.0, lt=1.0)  # AR(1) coefficient per 0.1 s step
     seed: int = param(0, min=0)
+    # Explorations per scenario, each with its own noise: the return
+    # conditioning gets to compare actions in the same scenes. They enter
+    # D_trans too, so they fill it sooner (more training phases).
+    copies: int = param(1, min=1)
+
+    def _validate(self, prefix: str) -> None:
+        if self.copies > 1 and self.accel == 0.0 and self.curvature == 0.0:
+            raise ConfigError(f"{_join(prefix, 'copies')}: {self.copies} copies without noise (accel and "
+                              f"curvature 0) would be the same episode {self.copies} times")
 
 
 @dataclass(frozen=True)
