@@ -263,7 +263,7 @@ def test_exploration_noise_perturbs_the_executed_action_and_labels_it(prepared):
     np.testing.assert_array_equal(ep["obs.sdc"][0], clean["obs.sdc"][0])
     np.testing.assert_array_equal(ep["target"], ep["action"])  # policy labels: the executed action
     assert np.abs(ep["action"][:, 0] - clean["action"][:, 0]).mean() > 0.3  # m/s^2, sigma 1
-    assert np.abs(ep["action"]).max(0).tolist() <= [6.0, 0.3]  # the bicycle's bounds
+    assert (np.abs(ep["action"]).max(0) <= np.array([6.0, 0.3], np.float32)).all()  # the bicycle's bounds
     copies = [u for u in st.traj["uids"] if st.episodes[str(u)] == st.episodes[str(uid)]]
     assert len(copies) == 2 and copies[0] == uid  # copy 0 first: the keys of a single exploration
     other = episodes.decode_episode(

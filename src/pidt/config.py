@@ -497,7 +497,7 @@ class ExploreNoise(Section):
     seed: int = param(0, min=0)
     # Explorations per scenario, each with its own noise: the return
     # conditioning gets to compare actions in the same scenes. They enter
-    # D_trans too, so they fill it sooner (more training phases).
+    # D_trans too: its fills grow, their number (the training steps) does not.
     copies: int = param(1, min=1)
 
     def _validate(self, prefix: str) -> None:

@@ -84,6 +84,14 @@ class Noise:
         return jnp.array([self.lateral, self.speed], jnp.float32)
 
 
+def _ar1_step(key, eps, rho: float, scale, sigma):
+    """One step of eps_{t+1} = rho eps_t + sqrt(1 - rho^2) scale sigma n_t
+    (stationary std scale x sigma; the products in the rollout stage's order,
+    so its noisy copies keep their bits)."""
+    key, sub = jax.random.split(key)
+    return key, rho * eps + np.sqrt(1.0 - rho**2) * scale * sigma * jax.random.normal(sub, eps.shape)
+
+
 def _noisy(actor_output, noise: Noise, key, scale):
     """Actor running actor_output(state, noise [O, 2]) with AR(1) noise on the SDC row."""
     rho = noise.correlation
@@ -93,8 +101,7 @@ def _noisy(actor_output, noise: Noise, key, scale):
 
     def step(state, carry):
         k, eps = carry
-        k, sub = jax.random.split(k)
-        eps = rho * eps + np.sqrt(1.0 - rho**2) * scale * noise.sigma * jax.random.normal(sub, (2,))
+        k, eps = _ar1_step(k, eps, rho, scale, noise.sigma)
         per_object = jnp.where(agents.sdc_mask(state)[:, None], eps[None], 0.0)
         return actor_output(state, per_object), (k, eps)
 
@@ -114,8 +121,7 @@ def _perturbed_policy(actor: agents.Actor, dynamics, key, sigma, rho: float, sca
     def step(state, carry):
         inner, k, eps = carry
         out, inner = actor.step(state, inner)
-        k, sub = jax.random.split(k)
-        eps = rho * eps + np.sqrt(1.0 - rho**2) * scale * sigma * jax.random.normal(sub, (2,))
+        k, eps = _ar1_step(k, eps, rho, scale, sigma)
         applied = jnp.clip(inner.prev_action + eps, -bound, bound)
         per_object = jnp.where(out.controlled[:, None], applied[None], 0.0)
         out = agents.dynamics_output(state, dynamics, per_object, out.action_valid, out.controlled)
