@@ -276,6 +276,42 @@ def test_exploration_noise_perturbs_the_executed_action_and_labels_it(prepared):
     assert adapt.explore_noise_args(_params().adapt.explore_noise, 0, 1, ["a"]) == {}  # sigma 0: the paper's
 
 
+def test_worst_driven_keeps_the_lowest_returns_in_driven_order():
+    r = np.array([5.0, -3.0, 2.0, -3.0, 9.0, -8.0])
+    np.testing.assert_array_equal(adapt.worst_driven(r, 3), [1, 3, 5])  # -3, -3, -8
+    np.testing.assert_array_equal(adapt.worst_driven(r, 2), [1, 5])  # the tie: the earlier -3
+    np.testing.assert_array_equal(adapt.worst_driven(r, 6), np.arange(6))  # all: the paper's order
+    order = np.random.default_rng([0, adapt.EXTRA_CANDIDATES_STREAM]).permutation(10)
+    assert adapt.extra_candidates(order, 3, 8, 1) == []  # 1 candidate per slot: nothing more
+    picks = adapt.extra_candidates(order, 1, 4, 3)  # round 1: 8 more, positions 8..15 cycled over 10
+    assert picks == [int(order[j % 10]) for j in range(8, 16)]
+
+
+def test_exploration_candidates_keep_the_worst_driven(prepared):
+    """adapt.explore_candidates 2: each exploring round drives twice the
+    scenarios and keeps as many episodes as a single exploration would, those
+    with the lowest returns. The 8 training scenarios here are both the
+    round's and the further candidates, so the candidates' returns are the
+    full run's explorations twice, and the kept ones its 4 worst, each twice."""
+    from pidt import episodes
+
+    tmp, _ = prepared
+    full = _full(prepared)
+    st = _run(prepared, "explore-candidates", params=_params(explore_candidates=2))
+    read = lambda name, u: episodes.decode_episode((tmp / name / "episodes" / f"{u:07d}.rec").read_bytes())[0]
+    policy = lambda s: [u for u in s["traj"]["uids"] if s["episodes"][str(u)]["origin"] == "policy"]
+    kept = policy(dataclasses.asdict(st))
+    assert len(kept) == len(policy(full)) == 8  # the fills keep their size
+    driven = np.array([read("full", u)["reward"].sum() for u in policy(full)])
+    got = np.array([read("explore-candidates", u)["reward"].sum() for u in kept])
+    np.testing.assert_allclose(np.sort(got), np.sort(np.tile(driven, 2))[:8], atol=1e-4)
+    h = st.history[1]
+    np.testing.assert_allclose(h["explore/candidate_return"], full["history"][1]["explore/return"], atol=1e-4)
+    np.testing.assert_allclose(h["explore/return"], got.mean(), atol=1e-4)
+    assert h["explore/return"] < h["explore/candidate_return"]
+    assert "explore/candidate_return" not in full["history"][1]  # 1 = the paper's loop, unchanged
+
+
 def test_run_interrupted_inside_a_round_resumes_to_the_same_result(prepared, monkeypatch):
     """Killed after round 2's training saved its checkpoint but before the
     loop state of round 2 was written: the rerun drops that checkpoint,

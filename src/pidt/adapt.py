@@ -8,7 +8,9 @@ scenarios, shuffled by the seed and cycled) until `adapt.num_scenarios`:
 2. from half of num_scenarios on (with adapt.oirl), the current policy also
    drives each scenario in closed loop (others: adapt.explore_others, log
    playback by default; conditioned on adapt.explore_target_return) and that
-   episode goes into D_trans too;
+   episode goes into D_trans too (with adapt.explore_candidates k > 1 it
+   drives k times as many training scenarios and keeps the round's count
+   with the lowest returns);
 3. when D_trans holds A = adapt.buffer_transitions transitions, hindsight
    return relabeling moves its episodes into D_traj (FIFO) and clears it;
    with HES, priorities of D_traj's windows (a sample of them, plus the
@@ -119,6 +121,26 @@ def explore_noise_args(noise, seed: int, round_index: int, scenario_ids, copy: i
                      for sid in scenario_ids])
     return {"noise_keys": keys, "noise_scale": np.ones(len(scenario_ids), np.float32),
             "explore_noise": (noise.accel, noise.curvature, noise.correlation)}
+
+
+EXTRA_CANDIDATES_STREAM = 11  # the seed stream of adapt.explore_candidates' further scenarios
+
+
+def extra_candidates(extra_order: np.ndarray, round_index: int, batch_size: int, candidates: int) -> list[int]:
+    """Expert-episode indices of one exploring round's further scenarios
+    (adapt.explore_candidates - 1 batches), from their own permutation of the
+    training scenarios, cycled: a function of (seed, round), so a resumed run
+    drives the same ones."""
+    count = (candidates - 1) * batch_size
+    first = round_index * count
+    return [int(extra_order[(first + j) % len(extra_order)]) for j in range(count)]
+
+
+def worst_driven(returns: np.ndarray, keep: int) -> np.ndarray:
+    """Indices of the `keep` lowest returns, in the order driven (ties: the
+    earlier); all of them when keep covers every episode."""
+    chosen = np.argsort(returns, kind="stable")[:keep]
+    return np.sort(chosen)
 
 
 def explores(params, first_scenario: int) -> bool:
@@ -269,6 +291,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     scenarios = {s.scenario_id: s for s in read_scenario_dir(scenario_dir)}
     ids = manifest["scenario_ids"]
     order = np.random.default_rng(seed).permutation(len(ids))
+    extra_order = np.random.default_rng([seed, EXTRA_CANDIDATES_STREAM]).permutation(len(ids))
     store = EpisodeStore(expert_src, run_dir, p.reward.discount)
 
     trans, traj = buffers.TransitionBuffer(a.buffer_transitions), buffers.TrajectoryBuffer(a.traj_capacity)
@@ -363,21 +386,32 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
             if explores(params, start):
                 size = params.rollout.batch_size
                 parsed = [scenarios[sid] for sid in batch_ids]
-                padded = parsed + [parsed[-1]] * (size - len(parsed))
-                n, outs = len(parsed), []
+                candidates = parsed + [scenarios[ids[i]] for i in extra_candidates(
+                    extra_order, r, size, a.explore_candidates)]
+                n, outs, kept_returns = len(parsed), [], []
                 for copy in range(a.explore_noise.copies):  # copies > 1: other noise, same scenarios
-                    out = expert.expert_episodes(
-                        stack_scenarios([x.scenario for x in padded]), p, builder, weights,
-                        others=a.explore_others, policy_labels=a.explore_labels,
-                        **explore_noise_args(a.explore_noise, seed, r, [x.scenario_id for x in padded], copy))
-                    for x, ep in zip(parsed, episodes.split_batch(out, n)):
+                    driven, eps = [], []
+                    for c in range(0, len(candidates), size):
+                        chunk = candidates[c:c + size]
+                        padded = chunk + [chunk[-1]] * (size - len(chunk))
+                        out = expert.expert_episodes(
+                            stack_scenarios([x.scenario for x in padded]), p, builder, weights,
+                            others=a.explore_others, policy_labels=a.explore_labels,
+                            **explore_noise_args(a.explore_noise, seed, r, [x.scenario_id for x in padded], copy))
+                        eps += episodes.split_batch(out, len(chunk))
+                        driven.append({k: out[k][:len(chunk)] for k in ("reward", "metric.offroad",
+                                                                       "metric.overlap", "metric.log_divergence")})
+                    driven = {k: np.concatenate([d[k] for d in driven]) for k in driven[0]}
+                    returns = driven["reward"].sum(1)
+                    keep = worst_driven(returns, n)
+                    for j in keep:
                         uid = st.next_uid
                         st.next_uid += 1
-                        info[uid] = {"origin": "policy", "scenario_id": x.scenario_id}
-                        store.put_policy(uid, ep, x.scenario_id)
+                        info[uid] = {"origin": "policy", "scenario_id": candidates[j].scenario_id}
+                        store.put_policy(uid, eps[j], candidates[j].scenario_id)
                         new_uids.append(uid)
-                    outs.append({k: out[k][:n] for k in ("reward", "metric.offroad", "metric.overlap",
-                                                         "metric.log_divergence")})
+                    outs.append({k: v[keep] for k, v in driven.items()})
+                    kept_returns.append(returns)
                 out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
                 round_log = {
                     "explore/return": float(out["reward"].sum(1).mean()),
@@ -385,6 +419,8 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                     "explore/overlap_rate": float((out["metric.overlap"][:, 1:] > 0).mean()),
                     "explore/log_divergence": float(out["metric.log_divergence"][:, 1:].mean()),
                 }
+                if a.explore_candidates > 1:  # every candidate's return, kept or not
+                    round_log["explore/candidate_return"] = float(np.concatenate(kept_returns).mean())
             for uid in new_uids:
                 trans.add(uid, steps)
             st.since_refresh += len(new_uids)

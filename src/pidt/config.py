@@ -540,6 +540,12 @@ class Adapt(Section):
     # (docs/model.md, o rows).
     offline_ratio: float = param(0.5, min=0.0, max=1.0)
     explore_noise: ExploreNoise = field(default_factory=ExploreNoise)
+    # Scenarios driven per exploration slot: with k > 1 each exploring round
+    # also drives (k - 1) x rollout.batch_size further training scenarios and
+    # keeps, per copy, the round's count of episodes with the lowest returns
+    # (the policy's worst drives, where DAgger labels correct the most). The
+    # fills keep their size; the rollouts cost k times. 1 = the paper.
+    explore_candidates: int = param(1, min=1)
     hes: Hes = field(default_factory=Hes)
     # Seeds run side by side in this many worker processes, each pinned to
     # its own cores (pidt.parallel, as train.parallel_runs); 1 = one after another.
