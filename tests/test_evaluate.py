@@ -2,12 +2,14 @@
 the aggregation over scenarios and seeds, and the evaluate stage's outputs."""
 
 import csv
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from pidt import evaluate as E
+from pidt.config import Params
 from pidt.womd import read_scenarios
 
 REF_KEYS = {"collision": "window_overlap_any", "offroad": "window_offroad_any",
@@ -296,3 +298,16 @@ def test_one_edge_table_size_per_evaluation(real):
     assert E._compiled.cache_info().misses == 2  # the small batch alone: its own, smaller table
     for k in both:
         np.testing.assert_array_equal(both[k][:1], own[k], err_msg=k)
+
+
+def test_pidt_label_names_how_the_explorations_depart_from_the_paper():
+    from pidt.pipeline_eval import exploration_note
+
+    paper = Params().adapt
+    assert exploration_note(paper) == ""  # one deterministic drive per scenario, policy labels
+    a = dataclasses.replace(paper, explore_labels="expert", explore_candidates=4,
+                            explore_noise=dataclasses.replace(paper.explore_noise, accel=1.0, copies=4))
+    note = exploration_note(a)
+    for part in ("4x the scenarios", "4 noisy per scenario", "DAgger"):
+        assert part in note
+    assert "IDM" not in note

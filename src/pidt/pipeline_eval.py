@@ -55,12 +55,30 @@ def policies(params, models: Path, names=None):
             label += " (PHNN trained, actions not refined: policy.refine false)"
         if params.adapt.offline_ratio:
             label += f" [{params.adapt.offline_ratio:g} of each batch from stage one's data: adapt.offline_ratio]"
+        if params.adapt.oirl and (note := exploration_note(params.adapt)):
+            label += f" [explorations: {note}]"
         out.append(("pidt", label, seeds))
     if params.baselines.rows:  # the other rows of Tables II-III and their random references
         from pidt.baselines.run import evaluation_policies
 
         out.extend(evaluation_policies(params, models / "baselines", names))
     return out
+
+
+def exploration_note(a) -> str:
+    """How stage two's explorations depart from the paper's (one deterministic
+    drive per scenario, labelled with the policy's own actions), for the
+    PiDT row's label; empty when they do not."""
+    parts = []
+    if a.explore_candidates > 1:
+        parts.append(f"the worst-driven of {a.explore_candidates}x the scenarios (adapt.explore_candidates)")
+    if a.explore_noise.accel or a.explore_noise.curvature:
+        parts.append(f"{a.explore_noise.copies} noisy per scenario (adapt.explore_noise)")
+    if a.explore_labels == "expert":
+        parts.append("expert-labelled, DAgger (adapt.explore_labels)")
+    if a.explore_others == "idm":
+        parts.append("against IDM agents (adapt.explore_others)")
+    return ", ".join(parts)
 
 
 REFERENCES = ("log_expert", "constant_velocity")  # one seed each: no trained network
