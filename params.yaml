@@ -153,7 +153,7 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
   explore_labels: policy   # policy (the paper) | expert (DAgger: the expert's correction at visited states)
   explore_others: playback # other agents of the exploration rollouts: playback (the paper) | idm
   offline_ratio: 0.5       # share of each batch from stage one's whole expert data; 0 = the paper (docs/model.md o rows)
-  explore_candidates: 1    # scenarios driven per exploration kept; > 1: keep the worst-driven (lowest return); 1 = the paper
+  explore_candidates: 1    # k: drive k x the scenarios, keep the worst-driven (lowest returns); 1 = the paper (c rows: no gain)
   explore_noise:           # AR(1) Gaussian noise on the explorations' executed action; sigma 0 = off (the paper)
     accel: 0.0             # sigma, m/s^2
     curvature: 0.0         # sigma, 1/m

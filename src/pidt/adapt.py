@@ -130,7 +130,8 @@ def extra_candidates(extra_order: np.ndarray, round_index: int, batch_size: int,
     """Expert-episode indices of one exploring round's further scenarios
     (adapt.explore_candidates - 1 batches), from their own permutation of the
     training scenarios, cycled: a function of (seed, round), so a resumed run
-    drives the same ones."""
+    drives the same ones. One may be a scenario of the round itself (then
+    driven twice: without exploration noise the same episode)."""
     count = (candidates - 1) * batch_size
     first = round_index * count
     return [int(extra_order[(first + j) % len(extra_order)]) for j in range(count)]
@@ -388,7 +389,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 parsed = [scenarios[sid] for sid in batch_ids]
                 candidates = parsed + [scenarios[ids[i]] for i in extra_candidates(
                     extra_order, r, size, a.explore_candidates)]
-                n, outs, kept_returns = len(parsed), [], []
+                n, outs, candidate_returns = len(parsed), [], []
                 for copy in range(a.explore_noise.copies):  # copies > 1: other noise, same scenarios
                     driven, eps = [], []
                     for c in range(0, len(candidates), size):
@@ -411,7 +412,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                         store.put_policy(uid, eps[j], candidates[j].scenario_id)
                         new_uids.append(uid)
                     outs.append({k: v[keep] for k, v in driven.items()})
-                    kept_returns.append(returns)
+                    candidate_returns.append(returns)
                 out = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
                 round_log = {
                     "explore/return": float(out["reward"].sum(1).mean()),
@@ -420,7 +421,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                     "explore/log_divergence": float(out["metric.log_divergence"][:, 1:].mean()),
                 }
                 if a.explore_candidates > 1:  # every candidate's return, kept or not
-                    round_log["explore/candidate_return"] = float(np.concatenate(kept_returns).mean())
+                    round_log["explore/candidate_return"] = float(np.concatenate(candidate_returns).mean())
             for uid in new_uids:
                 trans.add(uid, steps)
             st.since_refresh += len(new_uids)
