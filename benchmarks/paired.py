@@ -3,6 +3,8 @@
     python benchmarks/paired.py reports/per_scenario.csv                  # the report's pairs
     python benchmarks/paired.py .dev_lever/bc0/per_scenario-128.csv .dev_lever/dt0/per_scenario-128.csv \
         --pairs bc0:dt0                                                    # two dev_lever rows
+    python benchmarks/paired.py .dev_lever/{pidt0,c5}/per_scenario-1024.csv --pairs c5:pidt0 \
+        --scenarios 256:1024                                               # scenarios 256..1023 only
 
 Reads one or more per-scenario CSVs (the evaluate stage's reports/per_scenario.csv, a
 dev_lever row's .dev_lever/<tag>/per_scenario-<count>.csv, where the policy is the tag) and
@@ -23,12 +25,26 @@ import json
 from pathlib import Path
 
 
+def scenario_range(rows: list[dict], spec: str) -> list[dict]:
+    """The rows of the scenarios at positions LO..HI-1 (`spec` "LO:HI"), in the
+    order the rows first name them."""
+    lo, _, hi = spec.partition(":")
+    if not (lo.isdigit() and hi.isdigit() and int(lo) < int(hi)):
+        raise SystemExit(f"paired: --scenarios {spec!r}: expected LO:HI with LO < HI")
+    chosen = set(list(dict.fromkeys(r["scenario_id"] for r in rows))[int(lo):int(hi)])
+    if not chosen:
+        raise SystemExit(f"paired: --scenarios {spec!r}: the rows hold fewer scenarios")
+    return [r for r in rows if r["scenario_id"] in chosen]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("rows", nargs="+", type=Path, help="per-scenario CSV files")
     ap.add_argument("--pairs", help="a:b[,c:d...] policy names (default: the report's pairs)")
     ap.add_argument("--others", default="idm,playback", help="agent kinds (default idm,playback)")
     ap.add_argument("--metric", default="failure")
+    ap.add_argument("--scenarios", help="LO:HI: only the scenarios at positions LO..HI-1, in the order the "
+                                        "rows first name them (e.g. the dev scenarios past those a lever was chosen on)")
     args = ap.parse_args(argv)
 
     from pidt import report
@@ -43,6 +59,8 @@ def main(argv=None) -> int:
         if got and args.metric not in got[0]:
             raise SystemExit(f"paired: {path}: no column {args.metric!r}")
         rows += got
+    if args.scenarios:
+        rows = scenario_range(rows, args.scenarios)
     pairs = (tuple(p.split(":", 1)) for p in args.pairs.split(",")) if args.pairs else report.PAIRED_ROWS
     pairs = [tuple(p) for p in pairs]
     if any(len(p) != 2 or not all(p) for p in pairs):

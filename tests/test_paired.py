@@ -95,3 +95,37 @@ def test_many_scenarios_resample_in_chunks_with_the_same_interval(monkeypatch):
     assert chunked.mean == whole.mean
     assert chunked.low == pytest.approx(whole.low, abs=0.3) and chunked.high == pytest.approx(whole.high, abs=0.3)
     assert whole.low > 0  # a 5 pp gap on 2000 scenarios
+
+
+def test_the_cli_scores_a_range_of_scenarios(tmp_path, capsys, repo_root):
+    """benchmarks/paired.py --scenarios LO:HI: the pair on those scenarios only
+    (positions in the rows' order), as a lever's held-out part is checked."""
+    import csv
+    import importlib.util
+    import json
+
+    spec = importlib.util.spec_from_file_location("paired_cli", repo_root / "benchmarks" / "paired.py")
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
+    for policy, failing in (("a", {0, 1, 2, 3}), ("b", {4})):  # a worse on 0-3, b worse on 4
+        with (tmp_path / f"{policy}.csv").open("w", newline="") as f:
+            w = csv.DictWriter(f, ["policy", "seed", "others", "scenario_id", "failure"])
+            w.writeheader()
+            for seed in (0, 1, 2):
+                for i in range(8):
+                    w.writerow({"policy": policy, "seed": seed, "others": "idm", "scenario_id": f"s{i}",
+                                "failure": float(i in failing)})
+    files = [str(tmp_path / "a.csv"), str(tmp_path / "b.csv")]
+
+    def mean(*extra):
+        assert cli.main([*files, "--pairs", "a:b", "--others", "idm", *extra]) == 0
+        out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["pairs"][0]
+        return out["mean"], out["num_scenarios"]
+
+    assert mean() == (37.5, 8)  # (4 - 1) of 8
+    assert mean("--scenarios", "0:4") == (100.0, 4)
+    assert mean("--scenarios", "4:8") == (-25.0, 4)
+    with pytest.raises(SystemExit, match="expected LO:HI"):
+        cli.main([*files, "--pairs", "a:b", "--scenarios", "4:2"])
+    with pytest.raises(SystemExit, match="fewer scenarios"):
+        cli.main([*files, "--pairs", "a:b", "--scenarios", "8:12"])

@@ -123,6 +123,7 @@ def explore_noise_args(noise, seed: int, round_index: int, scenario_ids, copy: i
             "explore_noise": (noise.accel, noise.curvature, noise.correlation)}
 
 
+EXPLORE_STATS = ("reward", "metric.offroad", "metric.overlap", "metric.log_divergence")  # logged per round
 EXTRA_CANDIDATES_STREAM = 11  # the seed stream of adapt.explore_candidates' further scenarios
 
 
@@ -353,6 +354,22 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
         single.offer(pool, np.concatenate(la))
         overall.offer(pool, np.concatenate(lma))
 
+    def explore(parsed, weights, round_index: int, copy: int):
+        """The policy's explorations of `parsed` scenarios, rollout.batch_size at a
+        time (the last batch padded): their episodes and per-step EXPLORE_STATS."""
+        size = params.rollout.batch_size
+        eps, driven = [], []
+        for c in range(0, len(parsed), size):
+            chunk = parsed[c:c + size]
+            padded = chunk + [chunk[-1]] * (size - len(chunk))
+            out = expert.expert_episodes(
+                stack_scenarios([x.scenario for x in padded]), p, builder, weights,
+                others=a.explore_others, policy_labels=a.explore_labels,
+                **explore_noise_args(a.explore_noise, seed, round_index, [x.scenario_id for x in padded], copy))
+            eps += episodes.split_batch(out, len(chunk))
+            driven.append({k: out[k][:len(chunk)] for k in EXPLORE_STATS})
+        return eps, {k: np.concatenate([d[k] for d in driven]) for k in EXPLORE_STATS}
+
     def get_batch_factory(snapshot_seed: int, drawn: dict):
         def get_batch(k: int):
             rng = np.random.default_rng([seed, snapshot_seed, k])
@@ -385,26 +402,14 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 info[uid] = {"origin": "expert", "source": i, "scenario_id": ids[i]}
                 new_uids.append(uid)
             if explores(params, start):
-                size = params.rollout.batch_size
                 parsed = [scenarios[sid] for sid in batch_ids]
                 candidates = parsed + [scenarios[ids[i]] for i in extra_candidates(
-                    extra_order, r, size, a.explore_candidates)]
-                n, outs, candidate_returns = len(parsed), [], []
+                    extra_order, r, params.rollout.batch_size, a.explore_candidates)]
+                outs, candidate_returns = [], []
                 for copy in range(a.explore_noise.copies):  # copies > 1: other noise, same scenarios
-                    driven, eps = [], []
-                    for c in range(0, len(candidates), size):
-                        chunk = candidates[c:c + size]
-                        padded = chunk + [chunk[-1]] * (size - len(chunk))
-                        out = expert.expert_episodes(
-                            stack_scenarios([x.scenario for x in padded]), p, builder, weights,
-                            others=a.explore_others, policy_labels=a.explore_labels,
-                            **explore_noise_args(a.explore_noise, seed, r, [x.scenario_id for x in padded], copy))
-                        eps += episodes.split_batch(out, len(chunk))
-                        driven.append({k: out[k][:len(chunk)] for k in ("reward", "metric.offroad",
-                                                                       "metric.overlap", "metric.log_divergence")})
-                    driven = {k: np.concatenate([d[k] for d in driven]) for k in driven[0]}
+                    eps, driven = explore(candidates, weights, r, copy)
                     returns = driven["reward"].sum(1)
-                    keep = worst_driven(returns, n)
+                    keep = worst_driven(returns, len(parsed))
                     for j in keep:
                         uid = st.next_uid
                         st.next_uid += 1
