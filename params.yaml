@@ -244,6 +244,7 @@ baselines:                 # the other rows of Tables II-III (stage baselines, d
     replay_capacity: 20480 # the most recent transitions (half of a run's 40,960)
     n_step: 5              # > 1: adds the n-step double-Q TD loss (multi-step target); 1 = plain DQN
     n_step_weight: 1.0
+    one_step_weight: 1.0   # 0 = the n-step target alone (19 % faster updates; +8 pp dev failure: docs/baselines.md)
   dqfd:                    # DQN + expert replay, n-step returns, large-margin loss
     iterations: 16
     iterations_idm: 8
@@ -260,6 +261,7 @@ baselines:                 # the other rows of Tables II-III (stage baselines, d
     demo_ratio: 0.25       # share of each batch from the expert replay
     n_step: 5
     n_step_weight: 1.0
+    one_step_weight: 1.0   # DQfD's loss: one-step + n-step + margin + L2
     margin: 0.8
     margin_weight: 1.0
     weight_decay: 0.00001

@@ -158,6 +158,14 @@ def test_cross_field_step_budget(tmp_path):
     assert load_text(tmp_path, "sim: {init_steps: 20, rollout_steps: 71}\n").sim.rollout_steps == 71
 
 
+def test_dqn_without_any_td_term_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match=r"^baselines\.dqn\.one_step_weight: 0 leaves no TD loss .*n_step 1"):
+        load_text(tmp_path, "baselines: {dqn: {one_step_weight: 0, n_step: 1}}\n")
+    with pytest.raises(ConfigError, match=r"^baselines\.dqfd\.one_step_weight: .*n_step_weight 0\.0"):
+        load_text(tmp_path, "baselines: {dqfd: {one_step_weight: 0, n_step_weight: 0}}\n")
+    assert load_text(tmp_path, "baselines: {dqn: {one_step_weight: 0}}\n").baselines.dqn.one_step_weight == 0.0
+
+
 def test_int_accepted_for_float(tmp_path):
     p = load_text(tmp_path, "sim: {dynamics: {max_accel: 4}}\n")
     assert p.sim.dynamics.max_accel == 4.0 and type(p.sim.dynamics.max_accel) is float

@@ -740,6 +740,14 @@ class BaselineDQN(Section):
     # one (Hessel et al.'s multi-step target; the paper gives no DQN setup); 1 = plain DQN.
     n_step: int = param(5, min=1)
     n_step_weight: float = param(1.0, min=0.0)
+    # Weight of the one-step TD loss; 0 with n > 1 = the n-step target alone (Rainbow's),
+    # which skips the bootstrap forward passes on step 1 (two of an update's five).
+    one_step_weight: float = param(1.0, min=0.0)
+
+    def _validate(self, prefix: str) -> None:
+        if self.one_step_weight == 0 and (self.n_step == 1 or self.n_step_weight == 0):
+            raise ConfigError(f"{_join(prefix, 'one_step_weight')}: 0 leaves no TD loss unless n_step > 1 "
+                              f"and n_step_weight > 0 (n_step {self.n_step}, n_step_weight {self.n_step_weight})")
 
 
 @dataclass(frozen=True)

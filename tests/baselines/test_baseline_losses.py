@@ -71,6 +71,55 @@ def test_n_step_return_cut_at_the_episode_end():
     np.testing.assert_allclose(g, [3.0, 1.5], rtol=1e-6)
 
 
+def _q_batch(obs_cfg, m: int, window: int, key):
+    """m replay windows of `window` steps: random goals and SDC histories (the
+    encoder reads both; every other field masked), random actions and rewards."""
+    from pidt.baselines.replay import pack_obs
+    from pidt.obs_types import zeros_observation
+
+    k_goal, k_sdc, k_a, k_r = jax.random.split(key, 4)
+    obs = zeros_observation(obs_cfg, (m, window))
+    obs = obs.replace(goal=jax.random.normal(k_goal, obs.goal.shape) * 20.0,
+                      sdc=jax.random.normal(k_sdc, obs.sdc.shape), sdc_mask=jnp.ones_like(obs.sdc_mask))
+    return {"obs": pack_obs(obs), "action": jax.random.randint(k_a, (m, window), 0, 5),
+            "reward": jax.random.normal(k_r, (m, window)), "done": jnp.zeros((m, window), bool)}
+
+
+def test_n_step_target_alone_reads_no_step_one_bootstrap():
+    """one_step_weight 0 (Rainbow's multi-step target alone): the loss is the
+    n-step TD loss, with no one-step term, and the observations of step 1 (the
+    one-step bootstrap the default's two extra forward passes are for) do not
+    enter it; with weight 1 the loss is the sum of both terms and reads them."""
+    import dataclasses
+
+    from flax import nnx
+
+    from pidt.baselines.nets import EncoderHead
+    from pidt.obs_types import ObsConfig
+
+    obs_cfg = ObsConfig(history=2, num_objects=2, num_polylines=2, points_per_polyline=2, num_lights=1)
+    graphdef, state = nnx.split(EncoderHead(8, 4, 8, 5, obs_cfg, rngs=nnx.Rngs(0)))
+    params = nnx.to_pure_dict(state)
+    target = jax.tree.map(lambda a: a * 0.5, params)
+    both = dqn.QConfig(batch_size=6, discount=0.9, reward_scale=1.0, target_every=10, n_step=3, n_step_weight=1.0)
+    alone = dataclasses.replace(both, one_step_weight=0.0)
+    m = 6
+    batch = _q_batch(obs_cfg, m, both.window, jax.random.key(0))
+    # The same windows with other step-1 observations.
+    other = _q_batch(obs_cfg, m, both.window, jax.random.key(1))
+    moved = dict(batch, obs=jax.tree.map(lambda a, b: a.at[:, 1].set(b[:, 1]), batch["obs"], other["obs"]))
+    loss = lambda cfg, b: dqn.q_loss(params, target, graphdef, b, jnp.zeros(m), jnp.ones(m), cfg)
+
+    l_alone, m_alone = loss(alone, batch)
+    assert "td_loss" not in m_alone
+    np.testing.assert_allclose(l_alone, m_alone["n_step_loss"], rtol=1e-6)
+    np.testing.assert_allclose(loss(alone, moved)[0], l_alone, rtol=1e-6)
+    l_both, m_both = loss(both, batch)
+    np.testing.assert_allclose(l_both, m_both["td_loss"] + m_both["n_step_loss"], rtol=1e-6)
+    np.testing.assert_allclose(m_both["n_step_loss"], m_alone["n_step_loss"], rtol=1e-6)
+    assert abs(float(loss(both, moved)[0] - l_both)) > 1e-4
+
+
 # -- PPO ------------------------------------------------------------------------
 
 def test_ppo_clipped_surrogate_on_a_fixed_batch():

@@ -2,7 +2,10 @@
 
 DQN (Mnih et al.): Q(s, .) from the scene encoder, epsilon-greedy
 rollouts, replay (flashbax), double-Q one-step targets (rlax.double_q_learning)
-against a target network copied every `target_every` updates, Huber loss.
+against a target network copied every `target_every` updates, Huber loss;
+with n_step > 1 also the n-step double-Q return's TD loss, and with
+one_step_weight 0 that one alone (Rainbow's multi-step target), which needs
+the bootstrap passes of step n only: three forward passes an update, not five.
 
 DQfD (Hester et al.): the same learner plus expert transitions kept in
 their own replay for good (data/expert, actions mapped to the nearest bin):
@@ -60,6 +63,12 @@ def double_q_bootstrap(q_t_value, q_t_selector):
     return jnp.take_along_axis(q_t_value, jnp.argmax(q_t_selector, -1)[:, None], -1)[:, 0]
 
 
+def taken(q, a):
+    """Q(s, a) [B] of the actions taken (a gather per call: sharing one between the
+    loss terms reorders their gradients' sum and changes DQfD's bits)."""
+    return jnp.take_along_axis(q, a[:, None], -1)[:, 0]
+
+
 def large_margin(q, a_expert, margin: float):
     """DQfD's supervised loss [B]: max_a [Q(s,a) + margin * (a != a_E)] - Q(s, a_E)."""
     a_onehot = jax.nn.one_hot(a_expert, q.shape[-1])
@@ -78,6 +87,7 @@ class QConfig:
     huber_delta: float = 1.0
     n_step: int = 1  # > 1: DQfD's n-step term
     n_step_weight: float = 0.0
+    one_step_weight: float = 1.0  # 0 (with the n-step term): no one-step term, no step-1 bootstrap
     margin: float = 0.8
     margin_weight: float = 0.0  # > 0: DQfD's large-margin term on expert samples
     demo_ratio: float = 0.0  # share of each batch from the expert replay
@@ -100,7 +110,8 @@ def q_loss(params, target_params, graphdef, windows, is_demo, online_weight, cfg
     obs = windows["obs"]
     n = cfg.n_step
     at = lambda k: unpack_obs(jax.tree.map(lambda a: a[:, k], obs))
-    boot_k = (1,) if n == 1 else (1, n)
+    one_step = cfg.one_step_weight > 0
+    boot_k = (1,) if n == 1 else ((1, n) if one_step else (n,))
     boot_obs = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[at(k) for k in boot_k])
     q_sel = jax.lax.stop_gradient(net(params)(boot_obs))
     q_val = jax.lax.stop_gradient(net(target_params)(boot_obs))
@@ -112,12 +123,15 @@ def q_loss(params, target_params, graphdef, windows, is_demo, online_weight, cfg
     w = online_weight
     wsum = jnp.maximum(w.sum(), 1.0)
 
-    td1 = one_step_td(q0, a0, r[:, 0], cfg.discount * (1.0 - done[:, 0]), q_val[:m], q_sel[:m])
-    l1 = jnp.sum(w * rlax.huber_loss(td1, cfg.huber_delta)) / wsum
-    loss, metrics = l1, {"td_loss": l1, "q": jnp.sum(w * jnp.take_along_axis(q0, a0[:, None], -1)[:, 0]) / wsum}
+    loss, metrics = 0.0, {"q": jnp.sum(w * taken(q0, a0)) / wsum}
+    if one_step:
+        td1 = one_step_td(q0, a0, r[:, 0], cfg.discount * (1.0 - done[:, 0]), q_val[:m], q_sel[:m])
+        l1 = jnp.sum(w * rlax.huber_loss(td1, cfg.huber_delta)) / wsum
+        loss = l1 if cfg.one_step_weight == 1.0 else cfg.one_step_weight * l1
+        metrics["td_loss"] = l1
     if n > 1 and cfg.n_step_weight > 0:
-        g = n_step_target(r[:, :n], done[:, :n], double_q_bootstrap(q_val[m:], q_sel[m:]), cfg.discount)
-        tdn = jax.lax.stop_gradient(g) - jnp.take_along_axis(q0, a0[:, None], -1)[:, 0]
+        g = n_step_target(r[:, :n], done[:, :n], double_q_bootstrap(q_val[-m:], q_sel[-m:]), cfg.discount)
+        tdn = jax.lax.stop_gradient(g) - taken(q0, a0)
         ln = jnp.sum(w * rlax.huber_loss(tdn, cfg.huber_delta)) / wsum
         loss = loss + cfg.n_step_weight * ln
         metrics["n_step_loss"] = ln

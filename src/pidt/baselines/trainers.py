@@ -178,7 +178,7 @@ class QTrainer(RLTrainer):
         dqfd = self.row.family == "dqfd"
         cfg = QConfig(batch_size=c.batch_size, discount=c.discount, reward_scale=b.reward_scale,
                       target_every=c.target_every,
-                      n_step=c.n_step, n_step_weight=c.n_step_weight,
+                      n_step=c.n_step, n_step_weight=c.n_step_weight, one_step_weight=c.one_step_weight,
                       margin=c.margin if dqfd else 0.8, margin_weight=c.margin_weight if dqfd else 0.0,
                       demo_ratio=c.demo_ratio if dqfd else 0.0)
         net = encoder_head(p, self.space.num_actions, self.seed)
