@@ -25,6 +25,8 @@ touch evaluation-only params (policy.*, e.g. -S policy.target_return=expert).
 
 Dev scenarios: the first --dev-count (64) of the synthetic generator's dev range
 (indices disjoint from train and validation), generated once into .dev_lever/dev/;
+--dev-start N takes --dev-count of them from the N-th on instead (a second range, to
+confirm on scenarios no lever was chosen on; its files are per_scenario-<count>-from-N.csv);
 --dev GLOB scores WOMD tf.Example files instead. Never the validation split: the
 levers are chosen here.
 
@@ -78,12 +80,12 @@ def dev_scenarios(args, params) -> list:
 
     pattern = args.dev
     if pattern is None:
-        tf_dir = WORK / "dev" / f"synth-{args.dev_count}"
+        tf_dir = WORK / "dev" / f"synth-{args.dev_count}{dev_suffix(args)}"
         if not tf_dir.exists():
             tmp = tf_dir.with_suffix(".tmp")
             shutil.rmtree(tmp, ignore_errors=True)
             tmp.mkdir(parents=True)
-            synth.write_split(tmp, "dev", args.dev_count, 8, params.synth.seed)
+            synth.write_split(tmp, "dev", args.dev_count, 8, params.synth.seed, first=args.dev_start)
             tmp.rename(tf_dir)
         pattern = str(tf_dir / "*.tfrecord")
     out = WORK / "dev" / ("scenarios-" + hashlib.sha256(pattern.encode()).hexdigest()[:12])
@@ -92,6 +94,11 @@ def dev_scenarios(args, params) -> list:
                               max_num_rg_points=params.data.max_num_rg_points, on_error=params.data.on_error,
                               desc="dev_lever extract")
     return list(read_scenario_dir(out))
+
+
+def dev_suffix(args) -> str:
+    """'' for the dev range from its first scenario (the names the tables cite), else '-from-N'."""
+    return f"-from-{args.dev_start}" if args.dev_start else ""
 
 
 def expert_dir(params, sets: list[str]) -> Path:
@@ -119,6 +126,8 @@ def main(argv=None) -> int:
     ap.add_argument("-S", dest="sets", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--dev", metavar="GLOB", help="score these WOMD tf.Example files instead of synthetic dev")
     ap.add_argument("--dev-count", type=int, default=64)
+    ap.add_argument("--dev-start", type=int, default=0,
+                    help="the dev range from this scenario on (e.g. 1024: a second range to confirm a lever)")
     ap.add_argument("--row", help="a baseline row of baselines.rows (or a random reference) instead of stage one")
     ap.add_argument("--stage-two", action="store_true", help="stage two from models/stage_one/dt instead of stage one")
     ap.add_argument("--stage-one", metavar="DIR", default="models/stage_one/dt",
@@ -126,6 +135,8 @@ def main(argv=None) -> int:
     ap.add_argument("--pipeline-models", action="store_true",
                     help="score the pipeline's own models (models/...) under the overrides; train nothing")
     args = ap.parse_args(argv)
+    if args.dev and args.dev_start:
+        raise SystemExit("dev_lever: --dev-start picks synthetic dev scenarios; --dev scores files as given")
 
     from pidt import evaluate as E
     from pidt.baselines.rows import RANDOM_REFERENCES, ROWS
@@ -161,11 +172,11 @@ def main(argv=None) -> int:
             print(f"{args.tag} seed {seed} vs {others}: " + ", ".join(f"{k} {v:.1f}" for k, v in row.items()),
                   flush=True)
     out = {"tag": args.tag, "sets": args.sets, "row": args.row, "stage_two": args.stage_two, "seeds": seeds, "num_dev": len(dev),
-           "train_s": train_s}
+           "dev_start": args.dev_start, "train_s": train_s}
     for others, rows in per_seed.items():
         out[others] = {k: {"mean": round(v["mean"], 2), "std": round(v["std"], 2),
                            "per_seed": [round(r[k], 2) for r in rows]} for k, v in E.mean_std(rows).items()}
-    rows_path = WORK / args.tag / f"per_scenario-{len(dev)}.csv"
+    rows_path = WORK / args.tag / f"per_scenario-{len(dev)}{'' if args.dev else dev_suffix(args)}.csv"
     rows_path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_write(rows_path) as f:
         writer = csv.DictWriter(f, fieldnames=list(scenario_rows[0]), lineterminator="\n")

@@ -128,6 +128,13 @@ def test_deterministic_and_splits_disjoint(records, tmp_path):
     val = synth.write_split(b, "validation", 3, 8, seed=5)
     ids = lambda files: {p.scenario_id for p in womd.read_scenarios(files)}
     assert not ids(fa) & ids(val) and len(ids(fa)) == 3
+    # A later range of a split continues it: the scenarios after the first, not new ones.
+    c = tmp_path / "c"
+    c.mkdir()
+    later = synth.write_split(c, "train", 2, 8, seed=5, first=1)
+    assert ids(later) == {synth.scenario_id(5, 1), synth.scenario_id(5, 2)} and ids(later) < ids(fa)
+    with pytest.raises(ValueError, match="at most"):
+        synth.split_indices("dev", 2, synth.VALIDATION_OFFSET - 1)
 
 
 def test_bad_parameters_are_named():

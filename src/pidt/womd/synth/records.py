@@ -413,15 +413,17 @@ VALIDATION_OFFSET = 1_000_000_000  # generator indices of the validation split s
 SPLIT_STARTS = {"train": 0, "validation": VALIDATION_OFFSET, "dev": 2 * VALIDATION_OFFSET}
 
 
-def split_indices(split: str, count: int) -> range:
+def split_indices(split: str, count: int, first: int = 0) -> range:
     """Generator indices of a split: train 0.., validation VALIDATION_OFFSET..,
     dev 2 * VALIDATION_OFFSET.. (disjoint).  dev is for choosing levers and
-    hyperparameters, so that validation only reports."""
+    hyperparameters, so that validation only reports.  `first` skips that many of the
+    split's scenarios (a second range of dev scenarios to confirm a lever chosen on the
+    first)."""
     if split not in SPLIT_STARTS:
         raise ValueError(f"split must be one of {', '.join(SPLIT_STARTS)}, got {split!r}")
-    if count > VALIDATION_OFFSET:
-        raise ValueError(f"at most {VALIDATION_OFFSET} scenarios per split, got {count}")
-    start = SPLIT_STARTS[split]
+    if first < 0 or first + count > VALIDATION_OFFSET:
+        raise ValueError(f"at most {VALIDATION_OFFSET} scenarios per split, got {first} + {count}")
+    start = SPLIT_STARTS[split] + first
     return range(start, start + count)
 
 
@@ -436,15 +438,16 @@ def _write_shard(path: str, seed: int, indices: list) -> str:
 
 
 def write_split(out_dir, split: str, count: int, per_file: int, seed: int,
-                progress=None, workers: int = 1) -> list:
+                progress=None, workers: int = 1, first: int = 0) -> list:
     """Writes `count` scenarios of `split` as `<split>-00000-of-0000N.tfrecord` shards
     of `per_file` records into out_dir; returns the file paths.  `progress` (e.g. a
     tqdm bar) gets .update(n) per shard of n scenarios.  workers > 1: shards are
     written side by side in that many processes (pidt.parallel); every shard is a
-    pure function of (seed, its indices), so the files are the same bytes."""
+    pure function of (seed, its indices), so the files are the same bytes.  `first`:
+    the split's scenarios from that one on (split_indices)."""
     if per_file < 1:
         raise ValueError(f"scenarios_per_file must be >= 1, got {per_file}")
-    indices = list(split_indices(split, count))
+    indices = list(split_indices(split, count, first))
     shards = [indices[i:i + per_file] for i in range(0, len(indices), per_file)]
     jobs = [(os.path.join(os.fspath(out_dir), f"{split}-{k:05d}-of-{len(shards):05d}.tfrecord"), seed, shard)
             for k, shard in enumerate(shards)]
