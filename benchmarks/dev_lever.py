@@ -97,7 +97,8 @@ def dev_scenarios(args, params) -> list:
 
 
 def dev_suffix(args) -> str:
-    """'' for the dev range from its first scenario (the names the tables cite), else '-from-N'."""
+    """'' for the dev range from its first scenario (the names the tables cite) and for --dev
+    (main refuses it with --dev-start), else '-from-N'."""
     return f"-from-{args.dev_start}" if args.dev_start else ""
 
 
@@ -176,7 +177,7 @@ def main(argv=None) -> int:
     for others, rows in per_seed.items():
         out[others] = {k: {"mean": round(v["mean"], 2), "std": round(v["std"], 2),
                            "per_seed": [round(r[k], 2) for r in rows]} for k, v in E.mean_std(rows).items()}
-    rows_path = WORK / args.tag / f"per_scenario-{len(dev)}{'' if args.dev else dev_suffix(args)}.csv"
+    rows_path = WORK / args.tag / f"per_scenario-{len(dev)}{dev_suffix(args)}.csv"
     rows_path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_write(rows_path) as f:
         writer = csv.DictWriter(f, fieldnames=list(scenario_rows[0]), lineterminator="\n")

@@ -135,6 +135,8 @@ def test_deterministic_and_splits_disjoint(records, tmp_path):
     assert ids(later) == {synth.scenario_id(5, 1), synth.scenario_id(5, 2)} and ids(later) < ids(fa)
     with pytest.raises(ValueError, match="at most"):
         synth.split_indices("dev", 2, synth.VALIDATION_OFFSET - 1)
+    with pytest.raises(ValueError, match="first must be >= 0"):
+        synth.split_indices("dev", 2, -1)
 
 
 def test_bad_parameters_are_named():

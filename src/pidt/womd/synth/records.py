@@ -421,7 +421,9 @@ def split_indices(split: str, count: int, first: int = 0) -> range:
     first)."""
     if split not in SPLIT_STARTS:
         raise ValueError(f"split must be one of {', '.join(SPLIT_STARTS)}, got {split!r}")
-    if first < 0 or first + count > VALIDATION_OFFSET:
+    if first < 0:
+        raise ValueError(f"first must be >= 0 (scenarios of the split to skip), got {first}")
+    if first + count > VALIDATION_OFFSET:
         raise ValueError(f"at most {VALIDATION_OFFSET} scenarios per split, got {first} + {count}")
     start = SPLIT_STARTS[split] + first
     return range(start, start + count)
