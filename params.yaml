@@ -153,7 +153,7 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
   warmup_steps: 20
   explore_target_return: 80.0  # return-to-go of exploration rollouts: a number | expert (mean expert g_0)
   explore_labels: policy   # policy (the paper) | expert (DAgger: the expert's correction at visited states)
-                           # (expert: -0.9 / -0.7 pp failure vs IDM on dev 0-1023 / 1024-2047, no added cost; docs/model.md dgb rows)
+                           # (expert: -0.9 / -0.7 pp failure vs IDM on dev 0-1023 / 1024-2047, no added steps; docs/model.md dgb rows)
   explore_others: playback # other agents of the exploration rollouts: playback (the paper) | idm
   offline_ratio: 0.5       # share of each batch from stage one's whole expert data; 0 = the paper (docs/model.md o rows)
   explore_candidates: 1    # k: drive k x the scenarios, keep the worst-driven (lowest returns); 1 = the paper (c rows: no gain)
