@@ -152,7 +152,7 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
   lr: 0.0001
   warmup_steps: 20
   explore_target_return: 80.0  # return-to-go of exploration rollouts: a number | expert (mean expert g_0)
-  explore_labels: policy   # policy (the paper) | expert (DAgger: the expert's correction at visited states)
+  explore_labels: expert   # expert (DAgger: the expert's correction at visited states) | policy (the paper)
                            # (expert: -0.9 / -0.7 pp failure vs IDM on dev 0-1023 / 1024-2047, no added steps; docs/model.md dgb rows)
   explore_others: playback # other agents of the exploration rollouts: playback (the paper) | idm
   offline_ratio: 0.5       # share of each batch from stage one's whole expert data; 0 = the paper (docs/model.md o rows)
