@@ -147,8 +147,8 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
   buffer_transitions: 1280 # A: D_trans capacity (transitions); full -> relabel -> D_traj
   traj_capacity: 256       # episodes kept in D_traj (FIFO)
   iterations: 100          # training steps per D_trans fill (paper: 1000); 4 fills at 48 scenarios = 400 steps
-                           # (175: -0.9 pp failure vs IDM on dev 0-1023, -0.3 on 1024-2047; +~3 min; docs/model.md s rows)
-                           # (175 with explore_labels expert: -1.2 / -0.8 pp on the two ranges; docs/model.md ds7 rows)
+                           # (175, policy labels: -0.9 pp failure vs IDM on dev 0-1023, -0.3 on 1024-2047; +~3 min; docs/model.md s rows)
+                           # (175, expert labels, against 100 with them: -0.4 / -0.1 pp, ties; docs/model.md ds7 and dgb rows)
   lr: 0.0001
   warmup_steps: 20
   explore_target_return: 80.0  # return-to-go of exploration rollouts: a number | expert (mean expert g_0)
