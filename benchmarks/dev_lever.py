@@ -15,7 +15,9 @@ closed loop, 80 steps, on the dev scenarios against IDM and log playback. With -
 ROW, the baseline row ROW (baselines.rows) is trained instead, by its own algorithm
 (pidt.baselines, into .dev_lever/<tag>/models), and its greedy policy scored the same
 way; --row random_bicycle_discrete (or random_bicycle) scores the uniform-random
-reference of that action space. With --stage-two, stage two (pidt.adapt) is run from the
+reference of that action space, and --row log_expert (or constant_velocity) the
+evaluate stage's one-seed reference (no network, nothing trained: the imitation
+ceiling on the dev scenarios). With --stage-two, stage two (pidt.adapt) is run from the
 pipeline's own stage-one DT (models/stage_one/dt/seed-N; --stage-one DIR: DIR/seed-N, e.g.
 an earlier row's .dev_lever/<tag>) with the overrides, into .dev_lever/<tag>/seed-N, and
 the stage-two policy is scored. With --pipeline-models
@@ -141,9 +143,11 @@ def main(argv=None) -> int:
 
     from pidt import evaluate as E
     from pidt.baselines.rows import RANDOM_REFERENCES, ROWS
+    from pidt.pipeline_eval import REFERENCES
 
-    if args.row and args.row not in ROWS and args.row not in RANDOM_REFERENCES:
-        raise SystemExit(f"dev_lever: --row {args.row}: not a row ({', '.join([*ROWS, *RANDOM_REFERENCES])})")
+    if args.row and args.row not in (*ROWS, *RANDOM_REFERENCES, *REFERENCES):
+        raise SystemExit(f"dev_lever: --row {args.row}: not a row "
+                         f"({', '.join([*ROWS, *RANDOM_REFERENCES, *REFERENCES])})")
     from pidt.config import Params, from_dict
 
     raw = yaml.safe_load(Path("params.yaml").read_text())
@@ -157,7 +161,10 @@ def main(argv=None) -> int:
     train_s = []
     if args.pipeline_models and args.row:
         raise SystemExit("dev_lever: --pipeline-models scores stage one or (--stage-two) stage two, not --row")
+    if args.row in REFERENCES:  # one seed: nothing is random
+        seeds = [None]
     policies = (_pipeline_policies(params, variant, seeds, args.stage_two) if args.pipeline_models
+                else _reference_policies(args.row) if args.row in REFERENCES
                 else _baseline_policies(args.row, params, seeds, edir, args.tag) if args.row
                 else _stage_two_policies(params, seeds, edir, args.tag, Path(args.stage_one)) if args.stage_two
                 else _stage_one_policies(params, variant, seeds, edir, args.tag))
@@ -232,6 +239,13 @@ def _stage_two_policies(params, seeds, edir, tag, stage_one: Path):
         target = closed_loop.resolve_target_return(p.policy.target_return, edir / "manifest.json")
         builder, weights = closed_loop.dt_policy(net, p, target_return=target, precision=params.evaluate.precision)
         yield seed, builder, weights, seconds
+
+
+def _reference_policies(name):
+    """The evaluate stage's reference `name` (log_expert, constant_velocity): one seed, no weights."""
+    from pidt import evaluate as E
+
+    yield None, getattr(E, name), None, 0.0
 
 
 def _baseline_policies(row, params, seeds, edir, tag):
