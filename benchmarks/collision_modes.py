@@ -70,44 +70,41 @@ def step_class(x, y, yaw, length, width, valid, sdc: int, sdc_speed: float) -> s
     return classify(float(wrap(yaw[p] - yaw[sdc])), float(bearing), sdc_speed)
 
 
-def first_collisions(builder, weights, parsed, others: str, init_steps: int, num_steps: int) -> list:
-    """Per scenario: None, or the first collision's (class, along, across) offsets."""
+def collision_fields(final: dict, _flags: dict) -> dict:
+    """evaluate's FieldFn: per scenario of the batch, the first collision's class
+    (an index into CLASSES, -1 for none) and the SDC's offset from its logged place
+    at that step along and across the logged heading (m)."""
     import jax
 
-    from pidt import evaluate as E
-    from pidt.expert import edge_table_size
-    from pidt.womd.reader import stack_scenarios
+    final = jax.tree.map(np.asarray, final)
+    st = final["state"]
+    tr, log = st.sim_trajectory, st.log_trajectory
+    m = final["metrics"]["overlap"]  # [B, S + 1], index 0 the start state
+    hits = (m.value[:, 1:] > 0) & m.valid[:, 1:]  # what evaluate's collision flag counts
+    num = hits.shape[0]
+    kind, along, across = np.full(num, -1), np.full(num, np.nan), np.full(num, np.nan)
+    for j in np.flatnonzero(hits.any(-1)):
+        t = int(final["timesteps"][j][1 + int(np.argmax(hits[j]))])
+        at = lambda a: a[j][:, t]
+        sdc = int(np.argmax(st.object_metadata.is_sdc[j]))
+        x, y = at(tr.x), at(tr.y)
+        speed = float(np.hypot(at(tr.vel_x)[sdc], at(tr.vel_y)[sdc]))
+        kind[j] = CLASSES.index(step_class(x, y, at(tr.yaw), at(tr.length), at(tr.width), at(tr.valid), sdc, speed))
+        if CLASSES[kind[j]] != "unclassified":  # the metric's overlap, not found again here
+            dx, dy, lyaw = x[sdc] - at(log.x)[sdc], y[sdc] - at(log.y)[sdc], at(log.yaw)[sdc]
+            along[j] = dx * np.cos(lyaw) + dy * np.sin(lyaw)
+            across[j] = -dx * np.sin(lyaw) + dy * np.cos(lyaw)
+    return {"collision_class": kind, "collision_along": along, "collision_across": across}
 
-    max_edge = max(edge_table_size(p.scenario.roadgraph_points) for p in parsed)
-    fn = E._compiled(builder, others, init_steps, num_steps, max_edge, True, True)
-    out = []
-    for c in range(0, len(parsed), 8):
-        chunk = parsed[c:c + 8]
-        res, final = fn(stack_scenarios([p.scenario for p in chunk + [chunk[-1]] * (8 - len(chunk))]), weights)
-        res, final = jax.tree.map(np.asarray, (res, final))
-        for j in range(len(chunk)):
-            ov = res["overlap_steps"][j]  # [S + 1], index 0 the start state
-            if not (ov[1:] > 0).any():
-                out.append(None)
-                continue
-            k = 1 + int(np.argmax(ov[1:] > 0))
-            t = int(final["timesteps"][j][k])
-            st = final["state"]
-            sdc = int(np.argmax(st.object_metadata.is_sdc[j]))
-            tr = st.sim_trajectory
-            at = lambda a: a[j][:, t]
-            x, y = at(tr.x), at(tr.y)
-            speed = float(np.hypot(tr.vel_x[j][sdc, t], tr.vel_y[j][sdc, t]))
-            kind = step_class(x, y, at(tr.yaw), at(tr.length), at(tr.width), at(tr.valid), sdc, speed)
-            if kind == "unclassified":  # the metric's overlap, not found again here
-                out.append((kind, np.nan, np.nan))
-                continue
-            log = st.log_trajectory
-            lx, ly, lyaw = log.x[j][sdc, t], log.y[j][sdc, t], log.yaw[j][sdc, t]
-            along = (x[sdc] - lx) * np.cos(lyaw) + (y[sdc] - ly) * np.sin(lyaw)
-            across = -(x[sdc] - lx) * np.sin(lyaw) + (y[sdc] - ly) * np.cos(lyaw)
-            out.append((kind, float(along), float(across)))
-    return out
+
+def first_collisions(builder, weights, parsed, others: str, init_steps: int, num_steps: int) -> list:
+    """Per scenario: None, or the first collision's (class, along, across)."""
+    from pidt import evaluate as E
+
+    r = E.evaluate_scenarios(builder, weights, parsed, others=others, init_steps=init_steps, num_steps=num_steps,
+                             field_fn=collision_fields)
+    return [None if k < 0 else (CLASSES[k], float(a), float(c))
+            for k, a, c in zip(r["collision_class"], r["collision_along"], r["collision_across"])]
 
 
 def main(argv=None) -> int:
