@@ -280,6 +280,31 @@ def test_route_progress_leaves_out_a_standing_sdc():
     np.testing.assert_allclose(agg["route_progress"], 100.0 * res["route_progress"][1], rtol=1e-6)
 
 
+def test_worst_renders_draw_the_agents_where_the_closed_loop_put_them(tmp_path):
+    """keep_paths keeps every object's simulated pose: an IDM car whose log
+    drives through a standing SDC stops behind it instead, and the worst
+    scenario's render inputs (and image) have it there, not at its logged place."""
+    from pidt import pipeline_eval, viz
+    from pidt.sim.scene import straight_road
+    from pidt.womd import stack_scenarios
+
+    sc = straight_road([(20.0, 0.0, 0.0, 4.5, 2.0), (0.0, 0.0, 10.0, 4.5, 2.0)])
+    res = E.evaluate_batch(E.log_expert, None, stack_scenarios([sc]), others="idm", keep_paths=True)
+    x = res["objects_x"][0]  # [O, T]
+    log_x = np.asarray(sc.log_trajectory.x)
+    assert log_x[1, -1] > 80.0 and x[1, -1] < 20.0 - 4.5  # logged far ahead, simulated behind the SDC
+    np.testing.assert_allclose(x[0, 10:], res["sdc_xy"][0][:, 0], atol=1e-5)
+    steps = np.arange(10, 10 + res["sdc_xy"].shape[1])
+    inputs = pipeline_eval.worst_scene(sc, res, 0, steps)
+    np.testing.assert_array_equal(inputs["sim"].x, x)
+    scenario = inputs.pop("scenario")
+    drawn, _ = viz.render_array(scenario, t=90, **inputs)
+    inputs.pop("sim")
+    at_log, _ = viz.render_array(scenario, t=90, **inputs)
+    assert (drawn != at_log).any()
+    assert E.metric_keys(res) == [k for k in E.metric_keys(res) if not k.startswith("objects_")]
+
+
 def test_one_edge_table_size_per_evaluation(real):
     """evaluate_scenarios sizes the road-edge table once for its whole list, so
     batches with different road-edge counts share one compiled program; the

@@ -110,6 +110,10 @@ def _compiled(actor_builder: ActorBuilder, others: str, init_steps: int, num_ste
             res["sdc_xy"] = jnp.stack([traj.x[sdc, out.timesteps], traj.y[sdc, out.timesteps]], -1)
             res["overlap_steps"] = m["overlap"].value
             res["offroad_steps"] = m["offroad"].value
+            # Every object's simulated pose [O, T], so a render draws the other
+            # agents where they were (IDM moves them off their log), not where the log had them.
+            for k in ("x", "y", "yaw", "valid"):
+                res[f"objects_{k}"] = getattr(traj, k)
         final = {"state": out.final_state, "timesteps": out.timesteps, "metrics": m,
                  "log_route_ok": logged_path_length(state.log_trajectory, sdc, init_steps - 1) >= MIN_ROUTE_M
                  } if keep_final else None
@@ -157,7 +161,8 @@ def evaluate_scenarios(actor_builder: ActorBuilder, policy_params, parsed: list,
 
 
 # Per-scenario arrays that are not metrics to average.
-_NOT_METRICS = ("intention", "sdc_xy", "overlap_steps", "offroad_steps")
+_NOT_METRICS = ("intention", "sdc_xy", "overlap_steps", "offroad_steps",
+                "objects_x", "objects_y", "objects_yaw", "objects_valid")
 # Averaged in their unit, not as a share in %: metres, and the field metrics'
 # seconds and metres (pidt.fieldmetrics.NOT_PERCENT; a test keeps them equal).
 _NOT_PERCENT = ("ade", "final_displacement", "min_ttc", "against_direction_m")

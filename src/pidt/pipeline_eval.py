@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import functools
 import io
 import json
@@ -235,6 +236,16 @@ def by_intention(per_seed_class: list) -> dict:
     return out
 
 
+def worst_scene(scenario, res: dict, i: int, steps) -> dict:
+    """viz.save_worst's inputs for scenario i of a keep_paths result: the SDC's
+    path and events, and every box from the closed loop's own poses (the other
+    agents where IDM put them, not where the log had them)."""
+    log = scenario.log_trajectory
+    sim = dataclasses.replace(log, **{k: res[f"objects_{k}"][i] for k in ("x", "y", "yaw", "valid")})
+    return {"scenario": scenario, "sim": sim, "sim_xy": res["sdc_xy"][i], "overlap": res["overlap_steps"][i] > 0,
+            "offroad": res["offroad_steps"][i] > 0, "steps": steps}
+
+
 def save_worst_scenarios(out_dir: Path, parsed, res: dict, n: int, init_steps: int = 11) -> None:
     from pidt import viz
 
@@ -243,7 +254,6 @@ def save_worst_scenarios(out_dir: Path, parsed, res: dict, n: int, init_steps: i
     steps = np.arange(init_steps - 1, init_steps - 1 + res["sdc_xy"].shape[1])  # the reset state, then each step
 
     def scene(i):
-        return {"scenario": parsed[i].scenario, "sim_xy": res["sdc_xy"][i], "overlap": res["overlap_steps"][i] > 0,
-                "offroad": res["offroad_steps"][i] > 0, "steps": steps}
+        return worst_scene(parsed[i].scenario, res, i, steps)
 
     viz.save_worst(out_dir, score, scene, n=n, names=[p.scenario_id for p in parsed])
