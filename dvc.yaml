@@ -70,6 +70,7 @@ stages:
       - src/pidt/rewards.py
       - src/pidt/scenario_store.py
       - src/pidt/sim
+      - src/pidt/fieldmetrics
       - src/pidt/womd
       - data/scenarios
     params:
@@ -100,6 +101,7 @@ stages:
       - src/pidt/data
       - src/pidt/models
       - src/pidt/sim
+      - src/pidt/fieldmetrics
       - src/pidt/closed_loop.py
       - src/pidt/evaluate.py
       - src/pidt/expert.py
@@ -160,6 +162,7 @@ stages:
       - src/pidt/data
       - src/pidt/models
       - src/pidt/sim
+      - src/pidt/fieldmetrics
       - src/pidt/womd
       - src/pidt/evaluate.py
       - src/pidt/monitor.py
@@ -216,6 +219,7 @@ stages:
       - src/pidt/env
       - src/pidt/models
       - src/pidt/sim
+      - src/pidt/fieldmetrics
       - src/pidt/womd
       - data/scenarios
       - data/expert

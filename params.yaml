@@ -163,6 +163,10 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
     correlation: 0.9       # AR(1) coefficient per 0.1 s step
     seed: 0
     copies: 1              # explorations per scenario, each with its own noise (needs a sigma > 0)
+  explore_yield:           # yielding DAgger labels (not the paper): bound the label's accel where TTC < ttc_s
+    ttc_s: 0.0             # s; 0 = off (the expert's labels keep the log's schedule)
+    accel: -4.0            # m/s^2: the bound while yielding
+    moving_speed: 0.5      # m/s: a slower SDC has no TTC
   hes:                     # hybrid experience sampling (Sec. IV-C)
     enabled: true
     capacity: 512          # windows in each of D_single / D_overall

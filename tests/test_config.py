@@ -87,6 +87,14 @@ def test_unknown_top_level_and_nested_key(tmp_path):
         load_text(tmp_path, "sim: {dynamics: {max_acel: 3}}\n")
 
 
+def test_yielding_labels_need_the_expert_labels(tmp_path):
+    """adapt.explore_yield bounds the expert's labels: with the policy's own
+    labels there is nothing to bound, and the error names the parameter."""
+    with pytest.raises(ConfigError, match=r"^adapt\.explore_yield\.ttc_s: 1\.5 needs explore_labels expert"):
+        load_text(tmp_path, "adapt: {explore_labels: policy, explore_yield: {ttc_s: 1.5}}\n")
+    assert load_text(tmp_path, "adapt: {explore_labels: expert, explore_yield: {ttc_s: 1.5}}\n").adapt.explore_yield.ttc_s == 1.5
+
+
 def test_config_error_is_value_error():
     assert issubclass(ConfigError, ValueError)
 

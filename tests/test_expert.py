@@ -196,3 +196,53 @@ def test_speed_fade_keeps_sped_up_copies_behind_a_standing_log():
     assert ahead(run(standing, base)).max() > 1.0  # some copy is sped up and creeps past the stop
     assert ahead(run(standing, faded)).max() < 0.05
     np.testing.assert_array_equal(run(moving, base)["sdc_xy"], run(moving, faded)["sdc_xy"])
+
+
+class _TrackingDriver:
+    """A hashable actor builder (as pidt.closed_loop.DTPolicy is) that drives
+    the SDC with the tracking expert: a "policy" whose labels are known."""
+
+    def __hash__(self):
+        return 0
+
+    def __eq__(self, other):
+        return isinstance(other, _TrackingDriver)
+
+    def __call__(self, params):
+        return agents.tracking_actor(agents.BicycleModel())
+
+
+def test_yielding_labels_brake_only_on_a_collision_course():
+    """adapt.explore_yield: the SDC drives its log at 10 m/s toward a car that
+    crosses its lane at x = 30 m (first overlap at 2.675 s), followed by a
+    faster car 14 m behind (1.4 s from its rear at the first control step). With ttc_s 1.52 the DAgger labels' acceleration is
+    bounded by -4 exactly at the control steps 1.2-2.6 s, where the crossing
+    car is less than 1.52 s away; the follower behind, closer still in time,
+    never makes it yield; curvature labels and executed actions are the
+    expert's; ttc_s 0 leaves every label the expert's."""
+    import dataclasses
+
+    from pidt.config import from_dict
+    from pidt.sim.scene import straight_road
+
+    sc = straight_road([(0.0, 0.0, 10.0, 4.5, 2.0), (30.0, -30.0, 0.0, 4.5, 2.0), (-14.0, 0.0, 14.0, 4.5, 2.0)])
+    t = np.arange(91, dtype=np.float32) * 0.1
+    log = sc.log_trajectory
+    y, vy, yaw = (np.asarray(a).copy() for a in (log.y, log.vel_y, log.yaw))
+    y[1], vy[1], yaw[1] = -30.0 + 10.0 * t, 10.0, np.pi / 2
+    sc = dataclasses.replace(sc, log_trajectory=dataclasses.replace(log, y=y, vel_y=vy, yaw=yaw))
+    batch = stack_scenarios([sc] * 2)
+
+    def labels(ttc_s):
+        p = from_dict(Params, {"rollout": {"expert": "tracking", "batch_size": 2}})
+        return expert.expert_episodes(batch, p, _TrackingDriver(), None, others="playback",
+                                      policy_labels="expert", label_yield=(ttc_s, -4.0, 0.5))
+
+    plain, yielding = labels(0.0), labels(1.52)
+    ok = plain["action_valid"][0]
+    np.testing.assert_allclose(plain["target"][0][ok], plain["action"][0][ok], atol=1e-4)
+    np.testing.assert_array_equal(yielding["action"], plain["action"])
+    np.testing.assert_array_equal(yielding["target"][..., 1], plain["target"][..., 1])
+    bounded = np.flatnonzero(yielding["target"][0, :, 0] != plain["target"][0, :, 0])
+    np.testing.assert_array_equal(bounded + 10, np.arange(12, 27))  # sim steps 1.2-2.6 s
+    np.testing.assert_allclose(yielding["target"][0, bounded, 0], -4.0)

@@ -507,6 +507,21 @@ class ExploreNoise(Section):
 
 
 @dataclass(frozen=True)
+class ExploreYield(Section):
+    # Yielding DAgger labels (not in the paper; off by default): an explored
+    # state from which the SDC, at its own and every other object's current
+    # velocity, would hit an object ahead within ttc_s seconds (the exact
+    # constant-velocity time to collision of pidt.fieldmetrics.ttc) is
+    # labelled with an acceleration of at most `accel`; the curvature label
+    # and every other state's label stay the expert's. The log-tracking
+    # expert keeps the log's schedule even where the policy, early, meets a
+    # crossing car there; these labels say "let it pass". 0 = off.
+    ttc_s: float = param(0.0, min=0.0)  # s
+    accel: float = param(-4.0, max=0.0)  # m/s^2: the label's acceleration bound while yielding
+    moving_speed: float = param(0.5, min=0.0)  # m/s: a slower SDC has no TTC (stands: nothing to yield)
+
+
+@dataclass(frozen=True)
 class Adapt(Section):
     # Stage two, the paper's Algorithm 1. The switches make each row of the
     # paper's Table I one `dvc exp run -S adapt.hes=false ...`.
@@ -540,6 +555,7 @@ class Adapt(Section):
     # (docs/model.md, o rows).
     offline_ratio: float = param(0.5, min=0.0, max=1.0)
     explore_noise: ExploreNoise = field(default_factory=ExploreNoise)
+    explore_yield: ExploreYield = field(default_factory=ExploreYield)
     # Scenarios driven per exploration slot: with k > 1 each exploring round
     # also drives (k - 1) x rollout.batch_size further training scenarios and
     # keeps, per copy, the round's count of episodes with the lowest returns
@@ -561,6 +577,10 @@ class Adapt(Section):
     shared_cores: bool = True
 
     def _validate(self, prefix: str) -> None:
+        if self.explore_yield.ttc_s > 0 and self.explore_labels != "expert":
+            raise ConfigError(f"{_join(prefix, 'explore_yield.ttc_s')}: {self.explore_yield.ttc_s} needs "
+                              f"explore_labels expert (yielding bounds the expert's labels), not "
+                              f"{self.explore_labels!r}")
         if self.hes.enabled and self.offline_ratio + self.hes.ratio > 1.0:
             raise ConfigError(f"{_join(prefix, 'offline_ratio')}: {self.offline_ratio} + hes.ratio "
                               f"{self.hes.ratio} > 1; the two shares of a batch must leave room for D_traj")

@@ -27,6 +27,7 @@ import numpy as np
 
 from pidt import obs as O
 from pidt import rewards as R
+from pidt.fieldmetrics.ttc import ttc_over_time
 from pidt.obs_types import ObsConfig
 from pidt.sim import agents
 from pidt.sim.dynamics import BicycleModel, DeltaGlobal, kinematics_at
@@ -135,7 +136,8 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
                actor_builder=None, expert: str = "log_inverse",
                tracking: agents.TrackingParams = agents.TrackingParams(), noise: Noise = Noise(),
                policy_labels: str = "policy", label_reference: str = "time", place_window: int = 30,
-               explore_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)):
+               explore_noise: tuple[float, float, float] = (0.0, 0.0, 0.0),
+               label_yield: tuple[float, float, float] = (0.0, 0.0, 0.0)):
     """A function (Scenario, policy_params, noise_key, noise_scale) -> episode
     dict for ONE scenario (vmap it).
 
@@ -156,6 +158,9 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
     label_reference (tracking expert's labels): "time" tracks back toward the
     log's state at the same time; "place" toward the logged state nearest the
     visited position, within place_window steps (agents.place_reference).
+    label_yield (ttc_s, accel, moving_speed; adapt.explore_yield): with ttc_s
+    > 0 an expert label at a state whose constant-velocity time to collision
+    with an object ahead is below ttc_s has its acceleration bounded by accel.
     """
     label_model = BicycleModel(max_accel=np.inf, max_steering=np.inf)
     bicycle = isinstance(dynamics, BicycleModel)
@@ -182,7 +187,12 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
             action, valid = agents.tracking_action(now, ref, nxt, dynamics, tracking)
         else:
             action, valid = dynamics.inverse(now, nxt)
-        return action[:, sdc], valid[:, sdc]
+        action = action[:, sdc]
+        if label_yield[0] > 0:
+            ttc = ttc_over_time(final.sim_trajectory, sdc, t_ctrl, label_yield[2])
+            bounded = jnp.minimum(action[:, 0], label_yield[1])
+            action = action.at[:, 0].set(jnp.where(ttc < label_yield[0], bounded, action[:, 0]))
+        return action, valid[:, sdc]
 
     def run(scenario, policy_params=None, noise_key=None, noise_scale=0.0):
         state = reset(scenario, max_edge_points, init_steps)
@@ -262,7 +272,8 @@ def _compiled(key, noisy: bool):
 
 def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=None, others=None,
                     noise_keys=None, noise_scale=None, policy_labels: str = "policy",
-                    explore_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict:
+                    explore_noise: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                    label_yield: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict:
     """Runs episodes for a batched Scenario [B]; returns numpy arrays [B, ...].
 
     Expert by default; with `actor_builder` (hashable, e.g. a
@@ -270,7 +281,8 @@ def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=No
     noise_keys [B, 2] uint32 key data and noise_scale [B] switch on the
     expert's action noise (rollout.noise) per scenario, or with
     `actor_builder` the policy's (explore_noise: sigma accel, sigma
-    curvature, AR(1) rho).
+    curvature, AR(1) rho). label_yield (ttc_s, accel, moving_speed): expert labels that
+    yield (adapt.explore_yield; episode_fn).
     """
     ro, sim = params.rollout, params.sim
     key = (
@@ -292,6 +304,7 @@ def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=No
         ("label_reference", ro.tracking.label_reference),
         ("place_window", ro.tracking.place_window_steps),
         ("explore_noise", tuple(float(v) for v in explore_noise)),
+        ("label_yield", tuple(float(v) for v in label_yield) if label_yield[0] > 0 else (0.0, 0.0, 0.0)),
     )
     if noise_keys is None:
         out = _compiled(key, False)(batch_scenario, policy_params)
