@@ -72,6 +72,10 @@ rollout:                   # expert rollouts (stage rollout)
     correlation: 0.97      # per 0.1 s step
     speed_fade: 0.0        # m/s: faster offsets x min(1, log speed / speed_fade) near stops; 0 = off (f1: no gain)
     seed: 0
+    yield_labels:          # the noisy copies' labels yield (not the paper): accel bounded where TTC < ttc_s
+      ttc_s: 0.0           # s; 0 = off (the labels keep the log's schedule)
+      accel: -4.0          # m/s^2: the bound while yielding
+      moving_speed: 0.5    # m/s: a slower SDC has no TTC
 
 model:                     # Decision Transformer + PHNN (docs/model.md)
   size: tiny               # tiny | small | large (presets below)
@@ -163,7 +167,7 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
     correlation: 0.9       # AR(1) coefficient per 0.1 s step
     seed: 0
     copies: 1              # explorations per scenario, each with its own noise (needs a sigma > 0)
-  explore_yield:           # yielding DAgger labels (not the paper): bound the label's accel where TTC < ttc_s
+  explore_yield:           # the explorations' DAgger labels yield (as rollout.noise.yield_labels; needs explore_labels expert)
     ttc_s: 0.0             # s; 0 = off (the expert's labels keep the log's schedule)
     accel: -4.0            # m/s^2: the bound while yielding
     moving_speed: 0.5      # m/s: a slower SDC has no TTC

@@ -219,7 +219,8 @@ def test_yielding_labels_brake_only_on_a_collision_course():
     bounded by -4 exactly at the control steps 1.2-2.6 s, where the crossing
     car is less than 1.52 s away; the follower behind, closer still in time,
     never makes it yield; curvature labels and executed actions are the
-    expert's; ttc_s 0 leaves every label the expert's."""
+    expert's; ttc_s 0 leaves every label the expert's. In stage one's data
+    only the noisy copies yield."""
     import dataclasses
 
     from pidt.config import from_dict
@@ -246,3 +247,13 @@ def test_yielding_labels_brake_only_on_a_collision_course():
     bounded = np.flatnonzero(yielding["target"][0, :, 0] != plain["target"][0, :, 0])
     np.testing.assert_array_equal(bounded + 10, np.arange(12, 27))  # sim steps 1.2-2.6 s
     np.testing.assert_allclose(yielding["target"][0, bounded, 0], -4.0)
+    # Stage one's data (rollout.noise.yield_labels): the expert's clean copy keeps the
+    # log's labels; a noisy copy, drifting toward the same crossing car, yields.
+    p = from_dict(Params, {"rollout": {"expert": "tracking", "batch_size": 2, "noise": {"copies": 1}}})
+    keys = np.stack([expert.noise_key(0, "s", c) for c in range(2)])
+    copies = dict(noise_keys=keys, noise_scale=np.array([0.0, 1.0], np.float32))
+    data = expert.expert_episodes(batch, p, **copies)
+    data_yield = expert.expert_episodes(batch, p, label_yield=(1.52, -4.0, 0.5), **copies)
+    np.testing.assert_array_equal(data_yield["target"][0], data["target"][0])
+    changed = data_yield["target"][1, :, 0] != data["target"][1, :, 0]
+    assert changed.sum() >= 5 and (data_yield["target"][1, changed, 0] <= -4.0).all()

@@ -365,7 +365,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
             out = expert.expert_episodes(
                 stack_scenarios([x.scenario for x in padded]), p, builder, weights,
                 others=a.explore_others, policy_labels=a.explore_labels,
-                label_yield=(a.explore_yield.ttc_s, a.explore_yield.accel, a.explore_yield.moving_speed),
+                label_yield=a.explore_yield.as_tuple(),
                 **explore_noise_args(a.explore_noise, seed, round_index, [x.scenario_id for x in padded], copy))
             eps += episodes.split_batch(out, len(chunk))
             driven.append({k: out[k][:len(chunk)] for k in EXPLORE_STATS})

@@ -242,6 +242,25 @@ class Tracking(Section):
 
 
 @dataclass(frozen=True)
+class YieldLabels(Section):
+    # Yielding labels (not in the paper; off by default): a labelled state
+    # from which the SDC, at its own and every other object's current
+    # velocity, would hit an object ahead within ttc_s seconds (the exact
+    # constant-velocity time to collision of pidt.fieldmetrics.ttc) gets an
+    # acceleration label of at most `accel`; its curvature label and every
+    # other state's label stay the expert's. The log-tracking expert keeps
+    # the log's schedule even where an early SDC meets a crossing car there;
+    # these labels say "let it pass". 0 = off.
+    ttc_s: float = param(0.0, min=0.0)  # s
+    accel: float = param(-4.0, max=0.0)  # m/s^2: the label's acceleration bound while yielding
+    moving_speed: float = param(0.5, min=0.0)  # m/s: a slower SDC has no TTC (stands: nothing to yield)
+
+    def as_tuple(self) -> tuple[float, float, float]:
+        """(ttc_s, accel, moving_speed): pidt.expert's label_yield."""
+        return (self.ttc_s, self.accel, self.moving_speed)
+
+
+@dataclass(frozen=True)
 class RolloutNoise(Section):
     # DART-style recovery data (rollout.expert tracking): `copies` extra
     # episodes per scenario in which the expert tracks its log shifted
@@ -256,6 +275,8 @@ class RolloutNoise(Section):
     # speed_fade) where the log slows to a stop (pidt.expert.Noise); 0 = off.
     speed_fade: float = param(0.0, min=0.0)
     seed: int = param(0, min=0)
+    # The noisy copies' labels yield (YieldLabels); the clean copy keeps the log's.
+    yield_labels: YieldLabels = field(default_factory=YieldLabels)
 
 
 @dataclass(frozen=True)
@@ -277,6 +298,9 @@ class Rollout(Section):
     noise: RolloutNoise = field(default_factory=RolloutNoise)
 
     def _validate(self, prefix: str) -> None:
+        if self.noise.yield_labels.ttc_s > 0 and not self.noise.copies:
+            raise ConfigError(f"{_join(prefix, 'noise.yield_labels.ttc_s')}: {self.noise.yield_labels.ttc_s} "
+                              "bounds the noisy copies' labels, and noise.copies is 0")
         if self.noise.copies and (self.dynamics != "bicycle" or self.expert != "tracking"):
             raise ConfigError(f"{_join(prefix, 'noise.copies')}: noisy copies need rollout.expert "
                               f"tracking and rollout.dynamics bicycle, not {self.expert!r} / {self.dynamics!r}")
@@ -507,21 +531,6 @@ class ExploreNoise(Section):
 
 
 @dataclass(frozen=True)
-class ExploreYield(Section):
-    # Yielding DAgger labels (not in the paper; off by default): an explored
-    # state from which the SDC, at its own and every other object's current
-    # velocity, would hit an object ahead within ttc_s seconds (the exact
-    # constant-velocity time to collision of pidt.fieldmetrics.ttc) is
-    # labelled with an acceleration of at most `accel`; the curvature label
-    # and every other state's label stay the expert's. The log-tracking
-    # expert keeps the log's schedule even where the policy, early, meets a
-    # crossing car there; these labels say "let it pass". 0 = off.
-    ttc_s: float = param(0.0, min=0.0)  # s
-    accel: float = param(-4.0, max=0.0)  # m/s^2: the label's acceleration bound while yielding
-    moving_speed: float = param(0.5, min=0.0)  # m/s: a slower SDC has no TTC (stands: nothing to yield)
-
-
-@dataclass(frozen=True)
 class Adapt(Section):
     # Stage two, the paper's Algorithm 1. The switches make each row of the
     # paper's Table I one `dvc exp run -S adapt.hes=false ...`.
@@ -555,7 +564,8 @@ class Adapt(Section):
     # (docs/model.md, o rows).
     offline_ratio: float = param(0.5, min=0.0, max=1.0)
     explore_noise: ExploreNoise = field(default_factory=ExploreNoise)
-    explore_yield: ExploreYield = field(default_factory=ExploreYield)
+    # The explorations' DAgger labels yield (YieldLabels; needs explore_labels expert).
+    explore_yield: YieldLabels = field(default_factory=YieldLabels)
     # Scenarios driven per exploration slot: with k > 1 each exploring round
     # also drives (k - 1) x rollout.batch_size further training scenarios and
     # keeps, per copy, the round's count of episodes with the lowest returns

@@ -158,9 +158,10 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
     label_reference (tracking expert's labels): "time" tracks back toward the
     log's state at the same time; "place" toward the logged state nearest the
     visited position, within place_window steps (agents.place_reference).
-    label_yield (ttc_s, accel, moving_speed; adapt.explore_yield): with ttc_s
+    label_yield (ttc_s, accel, moving_speed; config.YieldLabels): with ttc_s
     > 0 an expert label at a state whose constant-velocity time to collision
-    with an object ahead is below ttc_s has its acceleration bounded by accel.
+    with an object ahead is below ttc_s has its acceleration bounded by accel
+    (policy episodes, and the expert's noisy copies: noise_scale > 0).
     """
     label_model = BicycleModel(max_accel=np.inf, max_steering=np.inf)
     bicycle = isinstance(dynamics, BicycleModel)
@@ -176,8 +177,9 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
             return agents.tracking_output(state, dynamics, tracking, offset=eps)
         return agents.expert_output(state, dynamics)
 
-    def expert_labels(final, t_ctrl, sdc):
-        """The noise-free expert action at each visited state (from the finished rollout)."""
+    def expert_labels(final, t_ctrl, sdc, yields=True):
+        """The noise-free expert action at each visited state (from the finished rollout);
+        with label_yield, bounded where the SDC is on a collision course (`yields`)."""
         now = jax.vmap(lambda t: kinematics_at(final.sim_trajectory, t))(t_ctrl)
         ref = jax.vmap(lambda t: kinematics_at(final.log_trajectory, t))(t_ctrl)
         nxt = jax.vmap(lambda t: kinematics_at(final.log_trajectory, t + 1))(t_ctrl)
@@ -191,7 +193,7 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
         if label_yield[0] > 0:
             ttc = ttc_over_time(final.sim_trajectory, sdc, t_ctrl, label_yield[2])
             bounded = jnp.minimum(action[:, 0], label_yield[1])
-            action = action.at[:, 0].set(jnp.where(ttc < label_yield[0], bounded, action[:, 0]))
+            action = action.at[:, 0].set(jnp.where(yields & (ttc < label_yield[0]), bounded, action[:, 0]))
         return action, valid[:, sdc]
 
     def run(scenario, policy_params=None, noise_key=None, noise_scale=0.0):
@@ -221,7 +223,9 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
         if actor_builder is not None or bicycle:
             action, action_valid = out.action[:, sdc, :2], out.action_valid[:, sdc]
             if actor_builder is None or policy_labels == "expert":
-                target, target_valid = expert_labels(final, t_ctrl, sdc)
+                # The expert's clean copy keeps the log's labels: only drifted states yield.
+                yields = True if actor_builder is not None else noise_key is not None and noise_scale > 0
+                target, target_valid = expert_labels(final, t_ctrl, sdc, yields)
                 action_valid = action_valid & target_valid
             else:
                 target = action
@@ -281,8 +285,8 @@ def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=No
     noise_keys [B, 2] uint32 key data and noise_scale [B] switch on the
     expert's action noise (rollout.noise) per scenario, or with
     `actor_builder` the policy's (explore_noise: sigma accel, sigma
-    curvature, AR(1) rho). label_yield (ttc_s, accel, moving_speed): expert labels that
-    yield (adapt.explore_yield; episode_fn).
+    curvature, AR(1) rho). label_yield (ttc_s, accel, moving_speed): labels that
+    yield (config.YieldLabels; episode_fn).
     """
     ro, sim = params.rollout, params.sim
     key = (
@@ -345,7 +349,8 @@ def run_expert_dataset(scenario_dir, out_dir, params, per_shard: int = 64) -> di
         if noisy:
             kw = dict(noise_keys=np.stack([noise_key(noise.seed, p.scenario_id, c) for p, c in padded]),
                       noise_scale=np.array([float(c > 0) for _, c in padded], np.float32))
-        out = expert_episodes(stack_scenarios([p.scenario for p, _ in padded]), params, **kw)
+        out = expert_episodes(stack_scenarios([p.scenario for p, _ in padded]), params,
+                              label_yield=noise.yield_labels.as_tuple(), **kw)
         for (parsed, c), ep in zip(batch, episodes.split_batch(out, n)):
             writer.write(episodes.encode_episode(ep, parsed.scenario_id, "expert" if c == 0 else "expert_noisy"))
             ids.append(parsed.scenario_id)
