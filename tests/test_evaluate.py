@@ -280,7 +280,7 @@ def test_route_progress_leaves_out_a_standing_sdc():
     np.testing.assert_allclose(agg["route_progress"], 100.0 * res["route_progress"][1], rtol=1e-6)
 
 
-def test_worst_renders_draw_the_agents_where_the_closed_loop_put_them(tmp_path):
+def test_worst_renders_draw_the_agents_where_the_closed_loop_put_them():
     """keep_paths keeps every object's simulated pose: an IDM car whose log
     drives through a standing SDC stops behind it instead, and the worst
     scenario's render inputs (and image) have it there, not at its logged place."""
@@ -302,7 +302,7 @@ def test_worst_renders_draw_the_agents_where_the_closed_loop_put_them(tmp_path):
     inputs.pop("sim")
     at_log, _ = viz.render_array(scenario, t=90, **inputs)
     assert (drawn != at_log).any()
-    assert E.metric_keys(res) == [k for k in E.metric_keys(res) if not k.startswith("objects_")]
+    assert not any(k.startswith("objects_") for k in E.metric_keys(res))  # poses, not metrics
 
 
 def test_one_edge_table_size_per_evaluation(real):

@@ -215,8 +215,9 @@ class _TrackingDriver:
 def test_yielding_labels_brake_only_on_a_collision_course():
     """adapt.explore_yield: the SDC drives its log at 10 m/s toward a car that
     crosses its lane at x = 30 m (first overlap at 2.675 s), followed by a
-    faster car 14 m behind (1.4 s from its rear at the first control step). With ttc_s 1.52 the DAgger labels' acceleration is
-    bounded by -4 exactly at the control steps 1.2-2.6 s, where the crossing
+    faster car 14 m behind (1.4 s from its rear at the first control step).
+    With ttc_s 1.52 the DAgger labels' acceleration is bounded by -4 exactly
+    at the control steps 1.2-2.6 s, where the crossing
     car is less than 1.52 s away; the follower behind, closer still in time,
     never makes it yield; curvature labels and executed actions are the
     expert's; ttc_s 0 leaves every label the expert's. In stage one's data
