@@ -76,6 +76,8 @@ rollout:                   # expert rollouts (stage rollout)
       ttc_s: 0.0           # s; 0 = off (the labels keep the log's schedule)
       accel: -4.0          # m/s^2: the bound while yielding
       moving_speed: 0.5    # m/s: a slower SDC has no TTC
+      before_fault_s: 0.0  # s: hindsight, states this soon before an at-fault collision of the episode yield; 0 = off
+      fault_zone: 0.25     # share of the SDC's length that is its front (rear), for "at fault"
 
 model:                     # Decision Transformer + PHNN (docs/model.md)
   size: tiny               # tiny | small | large (presets below)
@@ -171,6 +173,8 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
     ttc_s: 0.0             # s; 0 = off (the expert's labels keep the log's schedule)
     accel: -4.0            # m/s^2: the bound while yielding
     moving_speed: 0.5      # m/s: a slower SDC has no TTC
+    before_fault_s: 0.0    # s: hindsight, states this soon before an at-fault collision of the exploration yield; 0 = off
+    fault_zone: 0.25       # share of the SDC's length that is its front (rear), for "at fault"
   hes:                     # hybrid experience sampling (Sec. IV-C)
     enabled: true
     capacity: 512          # windows in each of D_single / D_overall

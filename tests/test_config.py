@@ -95,6 +95,8 @@ def test_yielding_labels_need_the_expert_labels(tmp_path):
     assert load_text(tmp_path, "adapt: {explore_labels: expert, explore_yield: {ttc_s: 1.5}}\n").adapt.explore_yield.ttc_s == 1.5
     with pytest.raises(ConfigError, match=r"^rollout\.noise\.yield_labels\.ttc_s: 2\.0 bounds the noisy copies"):
         load_text(tmp_path, "rollout: {noise: {copies: 0, yield_labels: {ttc_s: 2.0}}}\n")
+    with pytest.raises(ConfigError, match=r"^adapt\.explore_yield\.before_fault_s: 1\.0 needs explore_labels expert"):
+        load_text(tmp_path, "adapt: {explore_labels: policy, explore_yield: {before_fault_s: 1.0}}\n")
 
 
 def test_config_error_is_value_error():

@@ -238,7 +238,7 @@ def test_yielding_labels_brake_only_on_a_collision_course():
     def labels(ttc_s):
         p = from_dict(Params, {"rollout": {"expert": "tracking", "batch_size": 2}})
         return expert.expert_episodes(batch, p, _TrackingDriver(), None, others="playback",
-                                      policy_labels="expert", label_yield=(ttc_s, -4.0, 0.5))
+                                      policy_labels="expert", label_yield=(ttc_s, -4.0, 0.5, 0.0, 0.25))
 
     plain, yielding = labels(0.0), labels(1.52)
     ok = plain["action_valid"][0]
@@ -254,7 +254,47 @@ def test_yielding_labels_brake_only_on_a_collision_course():
     keys = np.stack([expert.noise_key(0, "s", c) for c in range(2)])
     copies = dict(noise_keys=keys, noise_scale=np.array([0.0, 1.0], np.float32))
     data = expert.expert_episodes(batch, p, **copies)
-    data_yield = expert.expert_episodes(batch, p, label_yield=(1.52, -4.0, 0.5), **copies)
+    data_yield = expert.expert_episodes(batch, p, label_yield=(1.52, -4.0, 0.5, 0.0, 0.25), **copies)
     np.testing.assert_array_equal(data_yield["target"][0], data["target"][0])
     changed = data_yield["target"][1, :, 0] != data["target"][1, :, 0]
     assert changed.sum() >= 5 and (data_yield["target"][1, changed, 0] <= -4.0).all()
+
+
+def test_hindsight_labels_brake_before_the_collisions_the_sdc_causes():
+    """adapt.explore_yield.before_fault_s: the scene of the test above, where
+    the SDC's front meets the crossing car at state 2.7 s and the faster
+    follower runs into its rear at 2.4 s. With before_fault_s 1.0 exactly the
+    ten control steps leading to the states 1.8-2.7 s (steps 1.7-2.6 s) have
+    their acceleration bounded; the rear-end collision, the follower's fault,
+    bounds nothing (without the crossing car no label changes though the
+    episode still collides); curvature labels and executed actions stay."""
+    import dataclasses
+
+    from pidt.config import from_dict
+    from pidt.sim.scene import straight_road
+
+    def scene(crossing: bool):
+        sc = straight_road([(0.0, 0.0, 10.0, 4.5, 2.0), (30.0, -30.0, 0.0, 4.5, 2.0),
+                            (-14.0, 0.0, 14.0, 4.5, 2.0)])
+        t = np.arange(91, dtype=np.float32) * 0.1
+        log = sc.log_trajectory
+        y, vy, yaw, valid = (np.asarray(a).copy() for a in (log.y, log.vel_y, log.yaw, log.valid))
+        y[1], vy[1], yaw[1] = -30.0 + 10.0 * t, 10.0, np.pi / 2
+        valid[1] = crossing
+        return dataclasses.replace(sc, log_trajectory=dataclasses.replace(log, y=y, vel_y=vy, yaw=yaw,
+                                                                          valid=valid))
+
+    def labels(batch, before_fault_s):
+        p = from_dict(Params, {"rollout": {"expert": "tracking", "batch_size": 2}})
+        return expert.expert_episodes(batch, p, _TrackingDriver(), None, others="playback",
+                                      policy_labels="expert", label_yield=(0.0, -4.0, 0.5, before_fault_s, 0.25))
+
+    batch = stack_scenarios([scene(True), scene(False)])
+    plain, hindsight = labels(batch, 0.0), labels(batch, 1.0)
+    assert plain["metric.overlap"][1].any()  # the follower still hits the SDC without the crossing car
+    np.testing.assert_array_equal(hindsight["action"], plain["action"])
+    np.testing.assert_array_equal(hindsight["target"][..., 1], plain["target"][..., 1])
+    np.testing.assert_array_equal(hindsight["target"][1], plain["target"][1])
+    bounded = np.flatnonzero(hindsight["target"][0, :, 0] != plain["target"][0, :, 0])
+    np.testing.assert_array_equal(bounded + 10, np.arange(17, 27))
+    np.testing.assert_allclose(hindsight["target"][0, bounded, 0], -4.0)

@@ -254,10 +254,22 @@ class YieldLabels(Section):
     ttc_s: float = param(0.0, min=0.0)  # s
     accel: float = param(-4.0, max=0.0)  # m/s^2: the label's acceleration bound while yielding
     moving_speed: float = param(0.5, min=0.0)  # m/s: a slower SDC has no TTC (stands: nothing to yield)
+    # Hindsight: a labelled state at most before_fault_s seconds before a
+    # collision of the episode itself that the SDC is at fault for
+    # (pidt.fieldmetrics.collision.at_fault_onsets: moving, and its front
+    # zone, a standing object, or a side contact it closes in on) yields as
+    # well. The episode's own future, not a constant-velocity guess: where
+    # the other agents really went (their logs, or IDM's reaction). 0 = off.
+    before_fault_s: float = param(0.0, min=0.0)  # s
+    fault_zone: float = param(0.25, min=0.0, max=1.0)  # share of the SDC's length that is its front (rear)
 
-    def as_tuple(self) -> tuple[float, float, float]:
-        """(ttc_s, accel, moving_speed): pidt.expert's label_yield."""
-        return (self.ttc_s, self.accel, self.moving_speed)
+    @property
+    def active(self) -> bool:
+        return self.ttc_s > 0 or self.before_fault_s > 0
+
+    def as_tuple(self) -> tuple[float, float, float, float, float]:
+        """(ttc_s, accel, moving_speed, before_fault_s, fault_zone): pidt.expert's label_yield."""
+        return (self.ttc_s, self.accel, self.moving_speed, self.before_fault_s, self.fault_zone)
 
 
 @dataclass(frozen=True)
@@ -298,8 +310,10 @@ class Rollout(Section):
     noise: RolloutNoise = field(default_factory=RolloutNoise)
 
     def _validate(self, prefix: str) -> None:
-        if self.noise.yield_labels.ttc_s > 0 and not self.noise.copies:
-            raise ConfigError(f"{_join(prefix, 'noise.yield_labels.ttc_s')}: {self.noise.yield_labels.ttc_s} "
+        if self.noise.yield_labels.active and not self.noise.copies:
+            y = self.noise.yield_labels
+            name, value = ("ttc_s", y.ttc_s) if y.ttc_s > 0 else ("before_fault_s", y.before_fault_s)
+            raise ConfigError(f"{_join(prefix, 'noise.yield_labels.' + name)}: {value} "
                               "bounds the noisy copies' labels, and noise.copies is 0")
         if self.noise.copies and (self.dynamics != "bicycle" or self.expert != "tracking"):
             raise ConfigError(f"{_join(prefix, 'noise.copies')}: noisy copies need rollout.expert "
@@ -587,8 +601,10 @@ class Adapt(Section):
     shared_cores: bool = True
 
     def _validate(self, prefix: str) -> None:
-        if self.explore_yield.ttc_s > 0 and self.explore_labels != "expert":
-            raise ConfigError(f"{_join(prefix, 'explore_yield.ttc_s')}: {self.explore_yield.ttc_s} needs "
+        if self.explore_yield.active and self.explore_labels != "expert":
+            y = self.explore_yield
+            name, value = ("ttc_s", y.ttc_s) if y.ttc_s > 0 else ("before_fault_s", y.before_fault_s)
+            raise ConfigError(f"{_join(prefix, 'explore_yield.' + name)}: {value} needs "
                               f"explore_labels expert (yielding bounds the expert's labels), not "
                               f"{self.explore_labels!r}")
         if self.hes.enabled and self.offline_ratio + self.hes.ratio > 1.0:

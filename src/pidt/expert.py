@@ -27,14 +27,27 @@ import numpy as np
 
 from pidt import obs as O
 from pidt import rewards as R
+from pidt.fieldmetrics.collision import at_fault_onsets
 from pidt.fieldmetrics.ttc import ttc_over_time
 from pidt.obs_types import ObsConfig
 from pidt.sim import agents
-from pidt.sim.dynamics import BicycleModel, DeltaGlobal, kinematics_at
+from pidt.sim.dynamics import DT, BicycleModel, DeltaGlobal, kinematics_at
 from pidt.sim.rollout import object_metrics_over_time, rollout
 from pidt.sim.state import EDGE_CHUNK, count_road_edges, reset
 
 EPISODE_METRICS = ("overlap", "offroad", "log_divergence", "kinematic_infeasibility")
+
+
+# label_yield off: (ttc_s, accel, moving_speed, before_fault_s, fault_zone) = config.YieldLabels().as_tuple()
+NO_YIELD = (0.0, -4.0, 0.5, 0.0, 0.25)
+
+
+def _yield_key(label_yield) -> tuple[float, ...]:
+    """label_yield as floats; every inactive setting as NO_YIELD (one compiled program)."""
+    ttc_s, accel, moving_speed, before_fault_s, fault_zone = (float(v) for v in label_yield)
+    if ttc_s <= 0 and before_fault_s <= 0:
+        return NO_YIELD
+    return (ttc_s, accel, moving_speed, before_fault_s, fault_zone)
 
 
 def others_actor(name: str):
@@ -137,7 +150,7 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
                tracking: agents.TrackingParams = agents.TrackingParams(), noise: Noise = Noise(),
                policy_labels: str = "policy", label_reference: str = "time", place_window: int = 30,
                explore_noise: tuple[float, float, float] = (0.0, 0.0, 0.0),
-               label_yield: tuple[float, float, float] = (0.0, 0.0, 0.0)):
+               label_yield: tuple[float, ...] = NO_YIELD):
     """A function (Scenario, policy_params, noise_key, noise_scale) -> episode
     dict for ONE scenario (vmap it).
 
@@ -158,10 +171,13 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
     label_reference (tracking expert's labels): "time" tracks back toward the
     log's state at the same time; "place" toward the logged state nearest the
     visited position, within place_window steps (agents.place_reference).
-    label_yield (ttc_s, accel, moving_speed; config.YieldLabels): with ttc_s
-    > 0 an expert label at a state whose constant-velocity time to collision
-    with an object ahead is below ttc_s has its acceleration bounded by accel
-    (policy episodes, and the expert's noisy copies: noise_scale > 0).
+    label_yield (ttc_s, accel, moving_speed, before_fault_s, fault_zone;
+    config.YieldLabels): with ttc_s > 0 an expert label at a state whose
+    constant-velocity time to collision with an object ahead is below ttc_s,
+    and with before_fault_s > 0 one at most before_fault_s before a collision
+    of this episode that the SDC is at fault for (fieldmetrics.collision),
+    has its acceleration bounded by accel (policy episodes, and the expert's
+    noisy copies: noise_scale > 0).
     """
     label_model = BicycleModel(max_accel=np.inf, max_steering=np.inf)
     bicycle = isinstance(dynamics, BicycleModel)
@@ -190,10 +206,15 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
         else:
             action, valid = dynamics.inverse(now, nxt)
         action = action[:, sdc]
-        if label_yield[0] > 0:
-            ttc = ttc_over_time(final.sim_trajectory, sdc, t_ctrl, label_yield[2])
-            bounded = jnp.minimum(action[:, 0], label_yield[1])
-            action = action.at[:, 0].set(jnp.where(yields & (ttc < label_yield[0]), bounded, action[:, 0]))
+        ttc_s, accel, moving_speed, before_fault_s, fault_zone = label_yield
+        if ttc_s > 0 or before_fault_s > 0:
+            flagged = jnp.zeros(t_ctrl.shape, bool)
+            if ttc_s > 0:
+                flagged |= ttc_over_time(final.sim_trajectory, sdc, t_ctrl, moving_speed) < ttc_s
+            if before_fault_s > 0:
+                flagged |= before_fault(final.sim_trajectory, sdc, t_ctrl, before_fault_s, moving_speed, fault_zone)
+            bounded = jnp.minimum(action[:, 0], accel)
+            action = action.at[:, 0].set(jnp.where(yields & flagged, bounded, action[:, 0]))
         return action, valid[:, sdc]
 
     def run(scenario, policy_params=None, noise_key=None, noise_scale=0.0):
@@ -259,6 +280,19 @@ def episode_fn(*, dynamics, others: str, reward_cfg, obs_cfg: ObsConfig, num_can
     return run
 
 
+def before_fault(traj, sdc, t_ctrl, horizon_s: float, moving_speed: float, fault_zone: float):
+    """[S] bool for control steps t_ctrl [S] (consecutive): an at-fault
+    collision of row sdc starts at one of the states t+1 .. t+H the step
+    leads to (H = horizon_s / the 0.1 s step), judged on the finished
+    trajectory itself (config.YieldLabels.before_fault_s)."""
+    states = jnp.concatenate([t_ctrl, t_ctrl[-1:] + 1])
+    onset = at_fault_onsets(traj, sdc, states, moving_speed, fault_zone).any(-1)  # [S]: at state t_ctrl[k] + 1
+    h = max(1, int(round(horizon_s / DT)))
+    k = jnp.arange(t_ctrl.shape[0])
+    window = (k[None, :] >= k[:, None]) & (k[None, :] < k[:, None] + h)  # [step, onset step]
+    return (window & onset[None, :]).any(-1)
+
+
 def noise_key(seed: int, scenario_id: str, copy: int) -> np.ndarray:
     """Key data [2] uint32 of one noisy copy: a function of (seed, scenario id,
     copy) only, so the data do not depend on batching or shard order."""
@@ -277,7 +311,7 @@ def _compiled(key, noisy: bool):
 def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=None, others=None,
                     noise_keys=None, noise_scale=None, policy_labels: str = "policy",
                     explore_noise: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                    label_yield: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict:
+                    label_yield: tuple[float, ...] = NO_YIELD) -> dict:
     """Runs episodes for a batched Scenario [B]; returns numpy arrays [B, ...].
 
     Expert by default; with `actor_builder` (hashable, e.g. a
@@ -285,8 +319,8 @@ def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=No
     noise_keys [B, 2] uint32 key data and noise_scale [B] switch on the
     expert's action noise (rollout.noise) per scenario, or with
     `actor_builder` the policy's (explore_noise: sigma accel, sigma
-    curvature, AR(1) rho). label_yield (ttc_s, accel, moving_speed): labels that
-    yield (config.YieldLabels; episode_fn).
+    curvature, AR(1) rho). label_yield (config.YieldLabels.as_tuple()): labels
+    that yield (episode_fn).
     """
     ro, sim = params.rollout, params.sim
     key = (
@@ -308,7 +342,7 @@ def expert_episodes(batch_scenario, params, actor_builder=None, policy_params=No
         ("label_reference", ro.tracking.label_reference),
         ("place_window", ro.tracking.place_window_steps),
         ("explore_noise", tuple(float(v) for v in explore_noise)),
-        ("label_yield", tuple(float(v) for v in label_yield) if label_yield[0] > 0 else (0.0, 0.0, 0.0)),
+        ("label_yield", _yield_key(label_yield)),
     )
     if noise_keys is None:
         out = _compiled(key, False)(batch_scenario, policy_params)
