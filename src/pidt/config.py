@@ -267,6 +267,10 @@ class YieldLabels(Section):
     def active(self) -> bool:
         return self.ttc_s > 0 or self.before_fault_s > 0
 
+    def trigger(self) -> tuple[str, float]:
+        """(name, value) of the trigger that is on, for error messages (ttc_s first)."""
+        return ("ttc_s", self.ttc_s) if self.ttc_s > 0 else ("before_fault_s", self.before_fault_s)
+
     def as_tuple(self) -> tuple[float, float, float, float, float]:
         """(ttc_s, accel, moving_speed, before_fault_s, fault_zone): pidt.expert's label_yield."""
         return (self.ttc_s, self.accel, self.moving_speed, self.before_fault_s, self.fault_zone)
@@ -311,8 +315,7 @@ class Rollout(Section):
 
     def _validate(self, prefix: str) -> None:
         if self.noise.yield_labels.active and not self.noise.copies:
-            y = self.noise.yield_labels
-            name, value = ("ttc_s", y.ttc_s) if y.ttc_s > 0 else ("before_fault_s", y.before_fault_s)
+            name, value = self.noise.yield_labels.trigger()
             raise ConfigError(f"{_join(prefix, 'noise.yield_labels.' + name)}: {value} "
                               "bounds the noisy copies' labels, and noise.copies is 0")
         if self.noise.copies and (self.dynamics != "bicycle" or self.expert != "tracking"):
@@ -602,8 +605,7 @@ class Adapt(Section):
 
     def _validate(self, prefix: str) -> None:
         if self.explore_yield.active and self.explore_labels != "expert":
-            y = self.explore_yield
-            name, value = ("ttc_s", y.ttc_s) if y.ttc_s > 0 else ("before_fault_s", y.before_fault_s)
+            name, value = self.explore_yield.trigger()
             raise ConfigError(f"{_join(prefix, 'explore_yield.' + name)}: {value} needs "
                               f"explore_labels expert (yielding bounds the expert's labels), not "
                               f"{self.explore_labels!r}")

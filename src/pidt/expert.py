@@ -27,6 +27,7 @@ import numpy as np
 
 from pidt import obs as O
 from pidt import rewards as R
+from pidt.config import YieldLabels
 from pidt.fieldmetrics.collision import at_fault_onsets
 from pidt.fieldmetrics.ttc import ttc_over_time
 from pidt.obs_types import ObsConfig
@@ -38,8 +39,7 @@ from pidt.sim.state import EDGE_CHUNK, count_road_edges, reset
 EPISODE_METRICS = ("overlap", "offroad", "log_divergence", "kinematic_infeasibility")
 
 
-# label_yield off: (ttc_s, accel, moving_speed, before_fault_s, fault_zone) = config.YieldLabels().as_tuple()
-NO_YIELD = (0.0, -4.0, 0.5, 0.0, 0.25)
+NO_YIELD = YieldLabels().as_tuple()  # label_yield off (ttc_s, accel, moving_speed, before_fault_s, fault_zone)
 
 
 def _yield_key(label_yield) -> tuple[float, ...]:
