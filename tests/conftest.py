@@ -28,6 +28,17 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked `long` first, the rest in collection order (a stable sort).
+    Under `--dist loadfile --no-loadscope-reorder` (pyproject) the xdist
+    processes take files in this order, so the longest files start at once and
+    the other process's files fill the time beside them. xdist's own order (most
+    tests first) put the one-test pipeline file last, where it ran alone for
+    ~15 minutes at the end of the suite."""
+    items.sort(key=lambda item: item.get_closest_marker("long") is None)
+
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 # Real scenarios live outside the repository (their licence forbids copying
 # them in): by default in ../shared beside the checkout.

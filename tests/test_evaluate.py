@@ -176,6 +176,7 @@ def test_run_evaluation_writes_seed_statistics_rows_and_reports(tmp_path, womd_d
     reach every closed-loop run."""
     from pidt import extract, pipeline_eval
     from pidt.config import Params, from_dict
+    from pidt.fieldmetrics.evaluation import field_fn
     from pidt.scenario_store import read_scenario_dir
 
     names = ["a3bb37c25ce56418.tfrecord", "1c365f15b70ebdbf.tfrecord"]
@@ -188,10 +189,14 @@ def test_run_evaluation_writes_seed_statistics_rows_and_reports(tmp_path, womd_d
                                        tmp_path / "reports", pols=pols)
     parsed = list(read_scenario_dir(tmp_path / "val"))
     ids = [p.scenario_id for p in parsed]
+    # Each alone, with the stage's field metrics: the programs run_evaluation
+    # compiled run again (its own batch size and settings), nothing compiles anew.
+    fields = field_fn(params.evaluate.field_metrics, 21)
     for others in ("idm", "playback"):
         written = json.loads((tmp_path / "metrics" / f"eval_{others}.json").read_text())
         assert written == json.loads(json.dumps(out[others]))
-        runs = [E.evaluate_scenarios(b, None, parsed, others=others, batch_size=2, init_steps=21, num_steps=20)
+        runs = [E.evaluate_scenarios(b, None, parsed, others=others, batch_size=2, init_steps=21, num_steps=20,
+                                     field_fn=fields)
                 for b in (E.log_expert, E.constant_velocity)]
         agg = [E.aggregate(r) for r in runs]
         for k in E.SCENARIO_KEYS:
