@@ -35,7 +35,7 @@ def pytest_collection_modifyitems(config, items):
     processes take files in this order, so the longest files start at once and
     the other process's files fill the time beside them. xdist's own order (most
     tests first) put the one-test pipeline file last, where it ran alone for
-    ~15 minutes at the end of the suite."""
+    its last ~14 minutes (CI, 2026-12-24) while the other process idled."""
     items.sort(key=lambda item: item.get_closest_marker("long") is None)
 
 

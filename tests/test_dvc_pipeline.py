@@ -44,7 +44,7 @@ def _sh(cmd, cwd, env, both=False):
     return r.stdout + r.stderr if both else r.stdout
 
 
-@pytest.mark.long  # ~15 min: scheduled first, beside the other process's files (tests/conftest.py)
+@pytest.mark.long  # ~14-20 min: scheduled first, beside the other process's files (tests/conftest.py)
 @pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
 def test_two_experiments_and_metrics_diff(tmp_path, repo_root):
     repo = tmp_path / "repo"
