@@ -34,8 +34,9 @@ def pytest_collection_modifyitems(config, items):
     Under `--dist loadfile --no-loadscope-reorder` (pyproject) the xdist
     processes take files in this order, so the longest files start at once and
     the other process's files fill the time beside them. xdist's own order (most
-    tests first) put the one-test pipeline file last, where it ran alone for
-    its last ~14 minutes (CI, 2026-12-24) while the other process idled."""
+    tests first) put the one-test pipeline file last, where it ran alone (13.8
+    min, the other process idle for 12.2 of them: a run of the suite,
+    2026-12-24). tests/test_suite_order.py checks the order under the addopts."""
     items.sort(key=lambda item: item.get_closest_marker("long") is None)
 
 

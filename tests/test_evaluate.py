@@ -191,7 +191,7 @@ def test_run_evaluation_writes_seed_statistics_rows_and_reports(tmp_path, womd_d
     ids = [p.scenario_id for p in parsed]
     # Each alone, with the stage's field metrics: the programs run_evaluation
     # compiled run again (its own batch size and settings), nothing compiles anew.
-    fields = field_fn(params.evaluate.field_metrics, 21)
+    fields = field_fn(params.evaluate.field_metrics, params.sim.init_steps)
     for others in ("idm", "playback"):
         written = json.loads((tmp_path / "metrics" / f"eval_{others}.json").read_text())
         assert written == json.loads(json.dumps(out[others]))
