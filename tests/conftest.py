@@ -21,12 +21,15 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # subprocesses included (the stage scripts under `dvc repro` in
 # test_dvc_pipeline compile the same programs once per process otherwise).
 # Entries are keyed by the program, so a hit runs the same executable: it
-# changes compile time only, never results. Removed at exit.
+# changes compile time only, never results. Removed at exit. Every program is
+# kept, however fast it compiled: jax's default keeps those over 1 s and the
+# suite's 0.5 s left ~400 small ones to compile again in each stage process of
+# test_dvc_pipeline (~24 s in its first `dvc repro` alone, 2026-12-24).
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _cache = tempfile.mkdtemp(prefix="pidt-test-xla-cache-")
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -13,6 +13,12 @@ from pathlib import Path
 import pytest
 import yaml
 
+# One process per stage (parallel_runs 1): the stages' worker processes (each importing
+# jax and compiling its programs for one core) cost CPU the other xdist process needs.
+# Run alone (2026-12-25): 1369 s of CPU with workers and the suite's old cache threshold
+# of 0.5 s, 1116 s with one process per stage and a threshold of 0 (tests/conftest.py).
+# The side-by-side branches have their own tests (test_evaluate's `parallel_runs 2`,
+# test_parallel's workers).
 TOY = {
     "synth": {"num_train": 8, "num_validation": 2, "scenarios_per_file": 4},
     "extract": {"train_fraction": 1.0, "workers": 1},
@@ -20,12 +26,12 @@ TOY = {
             "roadgraph_candidates": 200},
     "rollout": {"batch_size": 4},
     "model": {"tiny": {"width": 16, "blocks": 1, "heads": 2, "point_width": 8}, "phnn": {"hidden": 8}},
-    "train": {"steps": 2, "batch_size": 4, "warmup_steps": 1, "checkpoint_every": 100, "log_every": 1},
+    "train": {"parallel_runs": 1, "steps": 2, "batch_size": 4, "warmup_steps": 1, "checkpoint_every": 100, "log_every": 1},
     "adapt": {"num_scenarios": 8, "buffer_transitions": 320, "iterations": 2,
               "hes": {"capacity": 16, "every": 4}},
-    "evaluate": {"seeds": [0], "batch_size": 2, "worst_n": 1},
+    "evaluate": {"parallel_runs": 1, "seeds": [0], "batch_size": 2, "worst_n": 1},
     # One cheap baseline row: the stage, its run directory and its scoring by evaluate.
-    "baselines": {"rows": ["bc_delta"], "hidden": 8, "bc": {"steps": 4, "batch_size": 4}},
+    "baselines": {"parallel_runs": 1, "rows": ["bc_delta"], "hidden": 8, "bc": {"steps": 4, "batch_size": 4}},
 }
 
 
@@ -68,10 +74,12 @@ def test_two_experiments_and_metrics_diff(tmp_path, repo_root):
     report = (repo / "reports" / "benchmark.md").read_text()
     assert "| BC (Delta) |" in report and "LatentDriver" in report
     # Transfer evaluation of the same models on other tf.Example files (here the
-    # validation files themselves): its own report and metrics, the same numbers,
-    # and the pipeline's outputs untouched.
-    _sh("python stages/evaluate.py --womd 'data/synth/validation/*.tfrecord' --out transfer", repo, env)
-    assert json.loads((repo / "metrics" / "transfer" / "eval_idm.json").read_text()) == first
+    # validation files themselves), two of the policies: its own report and metrics,
+    # the same numbers, and the pipeline's outputs untouched.
+    _sh("python stages/evaluate.py --womd 'data/synth/validation/*.tfrecord' --out transfer"
+        " --policies pidt,constant_velocity", repo, env)
+    transfer = (repo / "metrics" / "transfer" / "eval_idm.json").read_text()
+    assert json.loads(transfer) == {k: first[k] for k in ("constant_velocity", "pidt")}
     assert (repo / "reports" / "benchmark.md").read_text() == report
     assert "Scenarios from data/synth/validation/*.tfrecord." in (repo / "transfer" / "benchmark.md").read_text()
     shutil.rmtree(repo / "metrics" / "transfer"), shutil.rmtree(repo / "transfer")

@@ -4,6 +4,7 @@ the aggregation over scenarios and seeds, and the evaluate stage's outputs."""
 import csv
 import dataclasses
 import json
+import os
 
 import numpy as np
 import pytest
@@ -241,6 +242,33 @@ def test_run_evaluation_writes_seed_statistics_rows_and_reports(tmp_path, womd_d
                if line.startswith("| PiDT − Log expert | vs IDM agents |"))
     diff = written["pidt"]["failure"]["mean"] - written["log_expert"]["failure"]["mean"]
     assert f"| {diff:+.2f} |" in row and f" of {len(ids)} |" in row
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two usable cores")
+def test_policies_side_by_side_come_back_in_order_with_the_one_process_numbers(tmp_path, womd_dir):
+    """evaluate.parallel_runs 2: one worker per policy (pidt.parallel), the references
+    last; the results come back in the run's order with the numbers of one process.
+    `names` picks the policies (in the run's order, whatever order they are given in)."""
+    from pidt import extract, pipeline_eval
+    from pidt.config import from_dict
+
+    files = ["a3bb37c25ce56418.tfrecord", "1c365f15b70ebdbf.tfrecord"]
+    extract.extract_split([str(womd_dir / n) for n in files], tmp_path / "val", 1.0, max_num_rg_points=20000)
+    out, written = {}, {}
+    for workers in (1, 2):  # the same settings as the test above: its programs, in one process
+        params = from_dict(Params, {"sim": {"init_steps": 21, "rollout_steps": 20},
+                                    "evaluate": {"seeds": [0, 1], "batch_size": 2, "worst_n": 1,
+                                                 "parallel_runs": workers}})
+        out[workers] = pipeline_eval.run_evaluation(
+            params, tmp_path / "val", tmp_path / "models", tmp_path / f"metrics-{workers}",
+            tmp_path / f"reports-{workers}", names=["constant_velocity", "log_expert"])
+        written[workers] = [(tmp_path / f"reports-{workers}" / "per_scenario.csv").read_text(),
+                         *((tmp_path / f"metrics-{workers}" / f"eval_{o}.json").read_text() for o in ("idm", "playback"))]
+    for others in ("idm", "playback"):
+        assert list(out[2][others]) == ["log_expert", "constant_velocity"] == list(out[1][others])
+    assert written[2] == written[1]  # every number as written (NaN included), in the same order
+    with pytest.raises(pipeline_eval.UnknownPolicy, match="no policy dtt, pid: this run has log_expert, "):
+        pipeline_eval.chosen_names(params, ["pidt", "dtt", "pid"])
 
 
 def test_packed_precisions_run_closed_loop(real):

@@ -95,3 +95,23 @@ def test_stage_main_missing_params_file(tmp_path, capsys):
         stage_main("test", lambda p, a: None, argv=["--params", str(tmp_path / "nope.yaml")])
     assert exc.value.code == 2
     assert "nope.yaml" in capsys.readouterr().err
+
+
+def test_evaluate_policies_flag_names_what_is_wrong_before_any_work(repo_root, tmp_path, capsys):
+    """`stages/evaluate.py --policies` only with --womd (the stage's own metrics hold every
+    policy), and a name the run has not is refused before the files are read: here they do
+    not exist, so reaching the extraction would be another error."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("evaluate_stage", repo_root / "stages" / "evaluate.py")
+    stage = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(stage)
+    params = ["--params", str(repo_root / "params.yaml")]
+    cases = ((["--policies", "pidt"], "error: --policies needs --womd"),
+             (["--womd", str(tmp_path / "none-*.tfrecord"), "--policies", "pidt, dtt"],
+              "error: --policies: no policy dtt: this run has log_expert, constant_velocity, bc, dt, pidt"))
+    for extra, message in cases:
+        with pytest.raises(SystemExit) as exc:
+            stage_main(stage.__doc__, stage.run, add_arguments=stage.add_arguments, argv=params + extra)
+        assert exc.value.code == 1
+        assert message in capsys.readouterr().err, extra

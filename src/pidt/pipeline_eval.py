@@ -95,24 +95,39 @@ def policy_names(params) -> list[str]:
     return names
 
 
+class UnknownPolicy(ValueError):
+    """A policy name the run does not have (one line naming it and the run's names)."""
+
+
+def chosen_names(params, names) -> list[str]:
+    """`names` in the order `policy_names` gives; UnknownPolicy if one is not the run's."""
+    have = policy_names(params)
+    unknown = sorted(set(names) - set(have))
+    if unknown or not names:
+        raise UnknownPolicy(f"no policy {', '.join(unknown) or 'named'}: this run has {', '.join(have)}")
+    return [n for n in have if n in names]
+
+
 def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, reports_dir: Path,
-                   pols=None, source: str | None = None) -> dict:
+                   pols=None, source: str | None = None, names=None) -> dict:
     """Writes metrics_dir/eval_{idm,playback}.json ({policy: {metric: {"mean", "std"}}} over
     seeds, the paper's metrics and the field metrics, plus {policy: {"by_intention": {class:
     {"num_scenarios": n, metric: {"mean", "std"}}}}}) and reports_dir/{per_scenario.csv,
     benchmark.md, worst/}; returns the metrics.
     pols: the policies as `policies` lists them (default: every policy of the run, from `models`);
     the worst scenarios are those of policy "pidt" vs IDM, first seed; source: where the
-    scenarios came from, for the report (default: data.womd.validation)."""
+    scenarios came from, for the report (default: data.womd.validation); names: only these
+    of `policy_names` (default every one; a name the run has not: UnknownPolicy)."""
     from pidt.fieldmetrics.evaluation import aggregate_by_intention
 
     parsed = list(read_scenario_dir(scenario_dir))
     ids = [p.scenario_id for p in parsed]
     sim = params.sim
+    names = None if names is None else chosen_names(params, names)
     if pols is None and params.evaluate.parallel_runs > 1:  # one job per policy, side by side
         from pidt import parallel
 
-        names = policy_names(params)
+        names = policy_names(params) if names is None else names
         # The one-seed references (no network: 17-18 s each, mostly compilation) go
         # last, where they even out the workers' ends; results in the listed order.
         order = sorted(range(len(names)), key=lambda i: names[i] in REFERENCES)
@@ -120,7 +135,7 @@ def run_evaluation(params, scenario_dir: Path, models: Path, metrics_dir: Path, 
                                      params.evaluate.parallel_runs)
         runs_by_policy = [done[order.index(i)] for i in range(len(names))]
     else:
-        pols = policies(params, models) if pols is None else pols
+        pols = policies(params, models, names) if pols is None else pols
         runs_by_policy = [_policy_runs(params, pol, parsed) for pol in pols]
     results = {o: {} for o in OTHERS}
     rows, labels, worst_source, scenario_info = [], {}, None, None
