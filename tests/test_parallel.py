@@ -162,3 +162,16 @@ def test_workers_share_one_compilation_cache_per_core_count(tmp_path, monkeypatc
     again = run_parallel(compiled_sum, [("c",), ("d",)], 2)
     assert {r[1] for r in first + again} == {first[0][1]}
     assert sorted(p.name for p in (tmp_path / "1-cores").iterdir()) == stored  # loaded, nothing new compiled
+
+
+def test_the_stages_worker_functions_cross_to_a_spawned_process():
+    """A spawned worker gets its function by name (pickle): train_dt's, baselines' and
+    evaluate's must stay module-level. The pipeline test runs them in one process
+    (parallel_runs 1), so this is what checks the name; test_evaluate runs evaluate's."""
+    import pickle
+
+    from pidt import pipeline_eval, runs
+    from pidt.baselines import run as baselines_run
+
+    for fn in (runs.stage_one_summary, baselines_run._row_job, pipeline_eval.policy_runs):
+        assert pickle.loads(pickle.dumps(fn)) is fn
