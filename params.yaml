@@ -42,6 +42,7 @@ extract:
   train_fraction: 0.2      # paper: a 20% subset of the training split (by hash of scenario id)
   workers: 2               # worker processes over input files
   monitor_scenarios: 16    # held-out training-split scenarios for the closed-loop curves (train.monitor_every)
+  explore_scenarios: 96    # more held-out ones (data/scenarios/explore), where stage two explores (adapt.explore_pool held_out); 0 = none
 
 obs:                       # the policy's observation (docs/observation.md)
   history: 10              # steps of SDC / obstacle history
@@ -163,6 +164,8 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
   explore_others: playback # other agents of the exploration rollouts: playback (the paper) | idm
   offline_ratio: 0.5       # share of each batch from stage one's whole expert data; 0 = the paper (docs/model.md o rows)
   explore_candidates: 1    # k: drive k x the scenarios, keep the worst-driven (lowest returns); 1 = the paper (c rows: no gain)
+  explore_pool: held_out   # where explorations drive: train (the paper's training scenarios) | held_out (data/scenarios/explore)
+                           # (held_out: -0.44 pp failure vs IDM, -0.24 vs playback on 2048 dev scenarios, no added steps; docs/model.md ho rows)
   explore_noise:           # AR(1) Gaussian noise on the explorations' executed action; sigma 0 = off (the paper)
     accel: 0.0             # sigma, m/s^2
     curvature: 0.0         # sigma, 1/m

@@ -224,15 +224,38 @@ def _pipeline_policies(params, variant, seeds, stage_two: bool):
         yield seed, builder, weights, 0.0
 
 
+def explore_dir(params) -> Path:
+    """Stage two's held-out exploration scenarios (adapt.explore_pool held_out):
+    data/scenarios/explore when the pipeline's extract wrote as many as
+    extract.explore_scenarios asks, else extracted as the stage does into
+    .dev_lever/explore-<count>/ (kept for the next row)."""
+    from pidt import extract
+
+    e = params.extract
+    manifest = json.loads(Path("data/scenarios/manifest.json").read_text())
+    if manifest["splits"].get("explore", {}).get("num_scenarios", 0) >= e.explore_scenarios:
+        return Path("data/scenarios/explore")
+    out = WORK / f"explore-{e.explore_scenarios}"
+    if not out.exists():
+        tmp = out.with_suffix(".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        extract.extract_explore(params.data.womd.train, tmp, e.train_fraction, e.explore_scenarios,
+                                manifest["splits"].get("monitor", {}).get("scenario_ids", ()),
+                                max_num_rg_points=params.data.max_num_rg_points, on_error=params.data.on_error)
+        tmp.rename(out)
+    return out
+
+
 def _stage_two_policies(params, seeds, edir, tag, stage_one: Path):
     from pidt import adapt, closed_loop
     from pidt.train import restore_model
 
+    pool = explore_dir(params) if params.adapt.explore_pool == "held_out" else adapt.EXPLORE_DIR
     for seed in seeds:
         run_dir = WORK / tag / f"seed-{seed}"
         t0 = time.time()
         adapt.run_adapt(params, seed, stage_one / f"seed-{seed}", run_dir, WORK / tag / f"live-{seed}",
-                        expert_dir=edir)
+                        expert_dir=edir, explore_dir=pool)
         seconds = round(time.time() - t0, 1)
         p = adapt.stage_two_params(params, seed)
         net = restore_model(run_dir / "checkpoints", p)

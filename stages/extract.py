@@ -1,7 +1,10 @@
 """Extract: WOMD tf.Example files -> data/scenarios/{train,validation}/*.array_record + manifest.json.
 
 Keeps a deterministic `extract.train_fraction` subset of the training files
-(by a hash of the scenario id) and all validation scenarios.
+(by a hash of the scenario id) and all validation scenarios; held-out
+training-split scenarios (outside the subset) go to data/scenarios/monitor
+(the training curves) and data/scenarios/explore (stage two's explorations
+with adapt.explore_pool held_out).
 """
 
 from pathlib import Path
@@ -30,6 +33,12 @@ def run(params, args):
             # for the closed-loop curves logged during training.
             manifest["splits"]["monitor"] = extract.extract_monitor(
                 d.womd.train, tmp / "monitor", e.train_fraction, e.monitor_scenarios,
+                max_num_rg_points=d.max_num_rg_points, on_error=d.on_error)
+        if e.explore_scenarios:
+            # Where stage two's explorations drive with adapt.explore_pool held_out.
+            manifest["splits"]["explore"] = extract.extract_explore(
+                d.womd.train, tmp / "explore", e.train_fraction, e.explore_scenarios,
+                manifest["splits"].get("monitor", {}).get("scenario_ids", ()),
                 max_num_rg_points=d.max_num_rg_points, on_error=d.on_error)
         write_json(tmp / "manifest.json", manifest)
     for split, m in manifest["splits"].items():

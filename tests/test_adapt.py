@@ -12,8 +12,9 @@ import pytest
 from flax import nnx
 
 from pidt import adapt, buffers, expert, extract, runs
-from pidt.config import Params, from_dict
+from pidt.config import ConfigError, Params, from_dict
 from pidt.io import write_json
+from pidt.scenario_store import read_scenario_dir
 from pidt.train import fit, restore_model
 
 
@@ -310,6 +311,39 @@ def test_exploration_candidates_keep_the_worst_driven(prepared):
     np.testing.assert_allclose(h["explore/return"], got.mean(), atol=1e-4)
     assert h["explore/return"] < h["explore/candidate_return"]
     assert "explore/candidate_return" not in full["history"][1]  # 1 = the paper's loop, unchanged
+
+
+def test_held_out_slots_cycle_a_permutation_of_the_pool():
+    order = np.random.default_rng([0, adapt.HELD_OUT_STREAM]).permutation(5)
+    assert adapt.held_out_slots(order, 8, 12, 16, 1) == [int(order[n % 5]) for n in range(8, 12)]
+    # a further candidate per slot: the one num_scenarios slots on, after the round's own
+    assert adapt.held_out_slots(order, 8, 10, 16, 2) == [int(order[n % 5]) for n in (8, 9, 24, 25)]
+
+
+def test_held_out_pool_explores_scenes_stage_one_never_saw(prepared, womd_dir):
+    """adapt.explore_pool held_out: the explorations drive the held-out pool's
+    scenarios (here 8 real scenarios of other files than the 8 stage one was
+    trained on), the expert episodes that enter D_trans stay the training
+    scenarios', and the fills keep their size."""
+    tmp, _ = prepared
+    full = _full(prepared)
+    pool = tmp / "explore"
+    if not pool.exists():
+        files = [str(f) for f in sorted(womd_dir.glob("*.tfrecord"))[8:16]]
+        extract.extract_split(files, pool, 1.0, max_num_rg_points=20000)
+    pool_ids = {s.scenario_id for s in read_scenario_dir(pool)}
+    train_ids = {s.scenario_id for s in read_scenario_dir(tmp / "scenarios")}
+    assert pool_ids and not pool_ids & train_ids
+    raw = _raw(explore_pool="held_out")
+    raw["extract"] = {"explore_scenarios": 8}
+    st = dataclasses.asdict(_run(prepared, "held-out", params=from_dict(Params, raw), explore_dir=pool))
+    by_origin = lambda s, o: [s["episodes"][str(u)] for u in s["traj"]["uids"] if s["episodes"][str(u)]["origin"] == o]
+    policy, expert_eps = by_origin(st, "policy"), by_origin(st, "expert")
+    assert len(policy) == len(by_origin(full, "policy")) == 8
+    assert {e["scenario_id"] for e in policy} <= pool_ids  # every exploration on a held-out scene
+    assert expert_eps == by_origin(full, "expert")  # the expert episodes as in the default loop
+    with pytest.raises(ConfigError, match="adapt.explore_pool: held_out.*extract.explore_scenarios"):
+        from_dict(Params, _raw(explore_pool="held_out"))  # nothing extracted to explore
 
 
 def test_run_interrupted_inside_a_round_resumes_to_the_same_result(prepared, monkeypatch):

@@ -28,7 +28,7 @@ def stage_run(tmp_path_factory, womd_dir, repo_root):
     pattern = str(womd_dir / "*.tfrecord")
     (work / "params.yaml").write_text(
         f"data:\n  womd:\n    train: '{pattern}'\n    validation: '{pattern}'\n"
-        "extract:\n  train_fraction: 0.2\n  workers: 2\n")
+        "extract:\n  train_fraction: 0.2\n  workers: 2\n  explore_scenarios: 96\n")
     subprocess.run([sys.executable, str(repo_root / "stages" / "extract.py")], cwd=work, check=True,
                    capture_output=True)
     return work
@@ -61,6 +61,10 @@ def test_manifest_and_subset(stage_run):
     assert set(monitor["scenario_ids"]) < set(val["scenario_ids"])  # (both globs are the same files here)
     held_out = [s for s in val["scenario_ids"] if not scenario_store.in_subset(s, 0.2)]
     assert monitor["scenario_ids"] == held_out[:len(monitor["scenario_ids"])]
+    # The explore split (extract.explore_scenarios 96, more than these files hold out):
+    # every other held-out scenario, none of the monitor's.
+    explore = manifest["splits"]["explore"]
+    assert sorted(explore["scenario_ids"]) == sorted(set(held_out) - set(monitor["scenario_ids"]))
 
 
 def test_monitor_without_held_out_scenarios_uses_training_ones(tmp_path, womd_dir):
@@ -71,6 +75,30 @@ def test_monitor_without_held_out_scenarios_uses_training_ones(tmp_path, womd_di
     ids = [p.scenario_id for p in scenario_store.read_scenario_dir(tmp_path / "monitor")]
     assert m["num_scenarios"] == len(ids) >= 3 and ids == m["scenario_ids"]
     assert m["num_files"] < len(files)
+
+
+def test_explore_pool_is_held_out_from_the_last_files_and_not_the_monitors(tmp_path, womd_dir):
+    # extract.explore_scenarios: held-out scenarios like the monitor's, but from
+    # the last files in sorted order and never one of the monitor's, so
+    # stage two's explorations and the training curves share no scenario.
+    files = [str(f) for f in sorted(womd_dir.glob("*.tfrecord"))[:12]]
+    extract.extract_split(files, tmp_path / "all", 1.0)
+    every = [s.scenario_id for s in scenario_store.read_scenario_dir(tmp_path / "all")]
+    held_out = [s for s in every if not scenario_store.in_subset(s, 0.2)]
+    monitor = extract.extract_monitor(files, tmp_path / "monitor", 0.2, 3)
+    explore = extract.extract_explore(files, tmp_path / "explore", 0.2, 3, monitor["scenario_ids"])
+    ids = [s.scenario_id for s in scenario_store.read_scenario_dir(tmp_path / "explore")]
+    assert sorted(ids) == sorted(explore["scenario_ids"]) and len(ids) >= 3
+    assert set(ids) <= set(held_out) and not set(ids) & set(monitor["scenario_ids"])
+    last_first = held_out[::-1]
+    assert set(ids) == set(last_first[:len(ids)])  # the last files' held-out scenarios
+    # With every file's held-out scenarios excluded, the pool reads on to earlier files.
+    some = extract.extract_monitor(files, tmp_path / "explore2", 0.2, 2, from_end=True,
+                                   exclude=frozenset(last_first[:1]))
+    assert last_first[0] not in some["scenario_ids"] and len(some["scenario_ids"]) >= 2
+    # train_fraction 1 holds nothing out: training scenarios, the monitor's allowed (as the monitor then drives).
+    both = extract.extract_explore(files[-2:], tmp_path / "explore3", 1.0, 3, every)
+    assert both["scenario_ids"] and set(both["scenario_ids"]) <= set(every)
 
 
 def test_subset_is_stable_under_reordering_and_resharding(tmp_path, womd_dir):

@@ -125,6 +125,17 @@ def explore_noise_args(noise, seed: int, round_index: int, scenario_ids, copy: i
 
 EXPLORE_STATS = ("reward", "metric.offroad", "metric.overlap", "metric.log_divergence")  # logged per round
 EXTRA_CANDIDATES_STREAM = 11  # the seed stream of adapt.explore_candidates' further scenarios
+HELD_OUT_STREAM = 12  # the seed stream of adapt.explore_pool held_out's permutation
+EXPLORE_DIR = Path("data/scenarios/explore")
+
+
+def held_out_slots(order: np.ndarray, start: int, end: int, num_scenarios: int, candidates: int) -> list[int]:
+    """Indices into the held-out pool (adapt.explore_pool held_out) of the
+    scenarios one exploring round drives: slot n of the run (start <= n < end)
+    takes the permutation's (n mod pool)-th, each further candidate k the one
+    num_scenarios * k slots on; a function of (seed, round), so a resumed run
+    drives the same ones."""
+    return [int(order[(n + k * num_scenarios) % len(order)]) for k in range(candidates) for n in range(start, end)]
 
 
 def extra_candidates(extra_order: np.ndarray, round_index: int, batch_size: int, candidates: int) -> list[int]:
@@ -248,13 +259,15 @@ def adapt_summary(params, seed: int, stage_one_dir: Path, run_dir: Path, live_di
 
 def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: Path,
               scenario_dir: Path = Path("data/scenarios/train"), expert_dir: Path = runs.EXPERT_DIR,
-              stop_after_round: int | None = None) -> LoopState:
+              stop_after_round: int | None = None, explore_dir: Path = EXPLORE_DIR) -> LoopState:
     """Runs (or resumes) stage two for one seed.  `stop_after_round` ends the
     run early, as an interruption would (tests).
 
     The run resumes only when its fingerprint (pidt.runs) is unchanged: stage
     two's effective params, its code, the expert and scenario data, and stage
-    one's params and final weights (by content); otherwise it starts over."""
+    one's params and final weights (by content); otherwise it starts over.
+    With adapt.explore_pool held_out the explorations drive `explore_dir`'s
+    scenarios (its content is in the fingerprint too)."""
     import jax
     import jax.numpy as jnp
     from dvclive import Live
@@ -272,9 +285,12 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     p_one = runs.stage_one_params(params, "dt", seed)
     steps = episode_steps(params)
     stage_one = restore_model(Path(stage_one_dir) / "checkpoints", p_one)
+    held_out = a.oirl and a.explore_pool == "held_out"
+    data = {"expert": runs.data_fingerprint(expert_dir), "scenarios": runs.data_fingerprint(scenario_dir)}
+    if held_out:
+        data["explore"] = runs.data_fingerprint(explore_dir)
     fingerprint = runs.run_fingerprint(
-        "adapt", p, seed,
-        data={"expert": runs.data_fingerprint(expert_dir), "scenarios": runs.data_fingerprint(scenario_dir)},
+        "adapt", p, seed, data=data,
         stage_one={"params": runs.stage_params("train_dt", p_one, seed), "weights": runs.weights_hash(stage_one)})
     resumed = runs.prepare_run_dir(run_dir, fingerprint)
     ckpt = Path(run_dir) / "checkpoints"
@@ -294,6 +310,12 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     ids = manifest["scenario_ids"]
     order = np.random.default_rng(seed).permutation(len(ids))
     extra_order = np.random.default_rng([seed, EXTRA_CANDIDATES_STREAM]).permutation(len(ids))
+    pool = list(read_scenario_dir(explore_dir)) if held_out else []
+    if held_out and not pool:
+        raise SystemExit(f"adapt: adapt.explore_pool held_out: {explore_dir} holds no scenarios "
+                         f"(extract.explore_scenarios {params.extract.explore_scenarios}, train_fraction "
+                         f"{params.extract.train_fraction}); rerun stages/extract.py")
+    pool_order = np.random.default_rng([seed, HELD_OUT_STREAM]).permutation(len(pool))
     store = EpisodeStore(expert_src, run_dir, p.reward.discount)
 
     trans, traj = buffers.TransitionBuffer(a.buffer_transitions), buffers.TrajectoryBuffer(a.traj_capacity)
@@ -403,9 +425,14 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 info[uid] = {"origin": "expert", "source": i, "scenario_id": ids[i]}
                 new_uids.append(uid)
             if explores(params, start):
-                parsed = [scenarios[sid] for sid in batch_ids]
-                candidates = parsed + [scenarios[ids[i]] for i in extra_candidates(
-                    extra_order, r, params.rollout.batch_size, a.explore_candidates)]
+                if held_out:  # scenes stage one never saw; the expert episodes above stay the training ones
+                    slots = held_out_slots(pool_order, start, end, a.num_scenarios, a.explore_candidates)
+                    candidates = [pool[i] for i in slots]
+                    parsed = candidates[:end - start]
+                else:
+                    parsed = [scenarios[sid] for sid in batch_ids]
+                    candidates = parsed + [scenarios[ids[i]] for i in extra_candidates(
+                        extra_order, r, params.rollout.batch_size, a.explore_candidates)]
                 outs, candidate_returns = [], []
                 for copy in range(a.explore_noise.copies):  # copies > 1: other noise, same scenarios
                     eps, driven = explore(candidates, weights, r, copy)

@@ -198,6 +198,11 @@ class Extract(Section):
     # data/scenarios/monitor: the closed-loop curves logged during training
     # (train.monitor) run on them, never on validation. 0 = none.
     monitor_scenarios: int = param(16, min=0)
+    # More held-out training-split scenarios, from the last files and none of
+    # the monitor's, written to data/scenarios/explore: stage two's
+    # explorations drive them with adapt.explore_pool held_out (scenes stage
+    # one never saw, where the policy errs as it does on new ones). 0 = none.
+    explore_scenarios: int = param(0, min=0)
 
 
 @dataclass(frozen=True)
@@ -589,6 +594,12 @@ class Adapt(Section):
     # (the policy's worst drives, where DAgger labels correct the most). The
     # fills keep their size; the rollouts cost k times. 1 = the paper.
     explore_candidates: int = param(1, min=1)
+    # Where the explorations drive: "train" = the training scenarios, whose
+    # expert episodes stage one fitted (the paper: one training set); "held_out"
+    # = data/scenarios/explore (extract.explore_scenarios), training-split
+    # scenarios outside the subset, cycled in a permutation keyed by the seed.
+    # The expert episodes that enter D_trans stay the training scenarios'.
+    explore_pool: Literal["train", "held_out"] = "train"
     hes: Hes = field(default_factory=Hes)
     # Seeds run side by side in this many worker processes, each pinned to
     # its own cores (pidt.parallel, as train.parallel_runs); 1 = one after another.
@@ -901,6 +912,10 @@ class Params(Section):
                 f"{_join(prefix, 'model.max_timestep')}: {self.model.max_timestep} is less than "
                 f"sim.rollout_steps {self.sim.rollout_steps} (the timestep embedding covers "
                 f"0..max_timestep-1); allowed: max_timestep >= sim.rollout_steps")
+        if self.adapt.oirl and self.adapt.explore_pool == "held_out" and not self.extract.explore_scenarios:
+            raise ConfigError(f"{_join(prefix, 'adapt.explore_pool')}: held_out explores "
+                              f"data/scenarios/explore, which extract.explore_scenarios 0 leaves empty; "
+                              f"set it (e.g. 96) or explore_pool train")
 
 
 # --------------------------------------------------------------------------

@@ -35,11 +35,12 @@ class FileResult:
 
 
 def extract_file(source: str, shard_path: str, fraction: float, max_num_rg_points: int | None,
-                 on_error: str, start: float = 0.0) -> FileResult:
-    """Parses one TFRecord file and writes its kept scenarios to `shard_path`."""
+                 on_error: str, start: float = 0.0, exclude=frozenset()) -> FileResult:
+    """Parses one TFRecord file and writes its kept scenarios (in the subset,
+    not in `exclude`) to `shard_path`."""
     result = FileResult(source, os.path.getsize(source))
     payloads = []
-    keep = lambda sid: in_subset(sid, fraction, start)  # noqa: E731
+    keep = lambda sid: in_subset(sid, fraction, start) and sid not in exclude  # noqa: E731
     for index, payload, error in scan_records(source):
         result.records += 1
         try:
@@ -124,27 +125,46 @@ def extract_split(patterns, out_dir: Path, fraction: float, *, workers: int = 1,
 
 
 def extract_monitor(patterns, out_dir: Path, train_fraction: float, count: int, *,
-                    max_num_rg_points: int | None = None, on_error: str = "raise") -> dict:
+                    max_num_rg_points: int | None = None, on_error: str = "raise",
+                    from_end: bool = False, exclude=frozenset()) -> dict:
     """At least `count` scenarios of the training files that are NOT in the
     training subset (hash range [train_fraction, 1)), from the first files in
-    sorted order: held-out scenarios for monitoring training in closed loop,
-    found without reading the whole split. With train_fraction 1 nothing is
-    held out, and the monitor drives training scenarios instead (still a
-    closed-loop signal, and still not validation)."""
+    sorted order (`from_end`: the last ones, so a second held-out set shares
+    no file with the first), leaving out the ids in `exclude`: held-out
+    scenarios for monitoring training in closed loop, or for stage two's
+    explorations (extract.explore_scenarios), found without reading the whole
+    split. With train_fraction 1 nothing is held out, and the monitor drives
+    training scenarios instead (still a closed-loop signal, and still not
+    validation)."""
     sources = expand_paths(patterns)
     out_dir.mkdir(parents=True, exist_ok=True)
     start, fraction = (train_fraction, 1.0 - train_fraction) if train_fraction < 1.0 else (0.0, 1.0)
+    width = max(5, len(str(len(sources))))
+    order = range(len(sources) - 1, -1, -1) if from_end else range(len(sources))
     results: list[FileResult] = []
-    for i, src in enumerate(sources):
+    for i in order:
         if sum(len(r.scenario_ids) for r in results) >= count:
             break
-        results.append(extract_file(src, str(out_dir / f"shard-{i:05d}.array_record"), fraction,
-                                    max_num_rg_points, on_error, start=start))
+        results.append(extract_file(sources[i], str(out_dir / f"shard-{i:0{width}d}.array_record"), fraction,
+                                    max_num_rg_points, on_error, start=start, exclude=exclude))
     ids = [sid for r in results for sid in r.scenario_ids]
     return {"num_files": len(results), "num_scenarios": len(ids), "scenario_ids": ids,
             "num_records_read": sum(r.records for r in results),
             "num_skipped": sum(len(r.skipped) for r in results),
             "skipped": [s for r in results for s in r.skipped]}
+
+
+def extract_explore(patterns, out_dir: Path, train_fraction: float, count: int, monitor_ids, *,
+                    max_num_rg_points: int | None = None, on_error: str = "raise") -> dict:
+    """Stage two's held-out exploration scenarios (extract.explore_scenarios,
+    adapt.explore_pool held_out): at least `count` training-split scenarios
+    outside the subset, from the last files and none of the monitor's
+    (`monitor_ids`), so the explorations and the training curves share no
+    scene. With train_fraction 1 nothing is held out: training scenarios, as
+    the monitor's then are (the same ones allowed)."""
+    exclude = frozenset(monitor_ids) if train_fraction < 1.0 else frozenset()
+    return extract_monitor(patterns, out_dir, train_fraction, count, max_num_rg_points=max_num_rg_points,
+                           on_error=on_error, from_end=True, exclude=exclude)
 
 
 def record_layout() -> dict:
