@@ -599,6 +599,8 @@ class Adapt(Section):
     # = data/scenarios/explore (extract.explore_scenarios), training-split
     # scenarios outside the subset, cycled in a permutation keyed by the seed.
     # The expert episodes that enter D_trans stay the training scenarios'.
+    # held_out measured -0.44 pp failure vs IDM, -0.24 vs playback on 2048 dev
+    # scenarios, no added steps (docs/model.md, ho rows): params.yaml's default.
     explore_pool: Literal["train", "held_out"] = "train"
     hes: Hes = field(default_factory=Hes)
     # Seeds run side by side in this many worker processes, each pinned to
