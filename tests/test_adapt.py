@@ -344,6 +344,9 @@ def test_held_out_pool_explores_scenes_stage_one_never_saw(prepared, womd_dir):
     assert expert_eps == by_origin(full, "expert")  # the expert episodes as in the default loop
     with pytest.raises(ConfigError, match="adapt.explore_pool: held_out.*extract.explore_scenarios"):
         from_dict(Params, _raw(explore_pool="held_out"))  # nothing extracted to explore
+    (tmp / "no-explore").mkdir(exist_ok=True)  # an extract that wrote no held-out scenes: one line, no run
+    with pytest.raises(SystemExit, match="adapt.explore_pool held_out: .*no-explore holds no scenarios"):
+        _run(prepared, "held-out-empty", params=from_dict(Params, raw), explore_dir=tmp / "no-explore")
 
 
 def test_run_interrupted_inside_a_round_resumes_to_the_same_result(prepared, monkeypatch):

@@ -310,7 +310,12 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     ids = manifest["scenario_ids"]
     order = np.random.default_rng(seed).permutation(len(ids))
     extra_order = np.random.default_rng([seed, EXTRA_CANDIDATES_STREAM]).permutation(len(ids))
-    pool = list(read_scenario_dir(explore_dir)) if held_out else []
+    pool = []
+    if held_out:
+        try:
+            pool = list(read_scenario_dir(explore_dir))
+        except FileNotFoundError:  # no folder, or an extract that found no held-out scene
+            pass
     if held_out and not pool:
         raise SystemExit(f"adapt: adapt.explore_pool held_out: {explore_dir} holds no scenarios "
                          f"(extract.explore_scenarios {params.extract.explore_scenarios}, train_fraction "
