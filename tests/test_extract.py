@@ -92,7 +92,7 @@ def test_explore_pool_is_held_out_from_the_last_files_and_not_the_monitors(tmp_p
     assert set(ids) <= set(held_out) and not set(ids) & set(monitor["scenario_ids"])
     last_first = held_out[::-1]
     assert set(ids) == set(last_first[:len(ids)])  # the last files' held-out scenarios
-    # With every file's held-out scenarios excluded, the pool reads on to earlier files.
+    # An excluded scenario is left out and the count is still reached.
     some = extract.extract_monitor(files, tmp_path / "explore2", 0.2, 2, from_end=True,
                                    exclude=frozenset(last_first[:1]))
     assert last_first[0] not in some["scenario_ids"] and len(some["scenario_ids"]) >= 2

@@ -129,3 +129,43 @@ def test_the_cli_scores_a_range_of_scenarios(tmp_path, capsys, repo_root):
         cli.main([*files, "--pairs", "a:b", "--scenarios", "4:2"])
     with pytest.raises(SystemExit, match="fewer scenarios"):
         cli.main([*files, "--pairs", "a:b", "--scenarios", "8:12"])
+
+
+def test_the_cli_joins_two_ranges_by_rename_and_gives_each_policy_per_seed(tmp_path, capsys, repo_root):
+    """benchmarks/paired.py --rename OLD:NEW: a row scored on a second range under
+    another tag joins its first range's rows, and each policy of the pairs gets its
+    rate per seed with mean and population std (the evaluate stage's)."""
+    import csv
+    import importlib.util
+    import json
+
+    spec = importlib.util.spec_from_file_location("paired_cli", repo_root / "benchmarks" / "paired.py")
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
+
+    def write(name, policy, ids, failing):  # failing: {seed: scenario ids that fail}
+        with (tmp_path / f"{name}.csv").open("w", newline="") as f:
+            w = csv.DictWriter(f, ["policy", "seed", "others", "scenario_id", "failure"])
+            w.writeheader()
+            for seed in (0, 1, 2):
+                for sid in ids:
+                    w.writerow({"policy": policy, "seed": seed, "others": "idm", "scenario_id": sid,
+                                "failure": float(sid in failing.get(seed, ()))})
+
+    first, second = [f"s{i}" for i in range(4)], [f"t{i}" for i in range(4)]
+    write("a1", "a", first, {0: {"s0"}, 1: {"s0", "s1"}})
+    write("a2", "a", second, {2: {"t0"}})
+    write("b1", "b", first, {})
+    write("b2", "b2nd", second, {})
+    files = [str(tmp_path / f"{n}.csv") for n in ("a1", "a2", "b1", "b2")]
+    with pytest.raises(SystemExit, match="lack some of the 8 scenarios"):  # b2nd's rows are not b's
+        cli.main([*files, "--pairs", "a:b", "--others", "idm"])
+    capsys.readouterr()
+    assert cli.main([*files, "--rename", "b2nd:b", "--pairs", "a:b", "--others", "idm"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["pairs"][0]["num_scenarios"] == 8 and out["pairs"][0]["mean"] == 16.67  # 4 of 24 seed-scenarios
+    a, b = out["policies"]
+    assert (a["policy"], a["per_seed"], a["mean"]) == ("a", [12.5, 25.0, 12.5], 16.67)
+    assert a["std"] == round(float(np.std([12.5, 25.0, 12.5])), 2) and b["per_seed"] == [0.0, 0.0, 0.0]
+    with pytest.raises(SystemExit, match="expected OLD:NEW"):
+        cli.main([*files, "--rename", "b2nd", "--pairs", "a:b"])
