@@ -158,11 +158,14 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
                            # (175, expert labels, against 100 with them: -0.4 / -0.1 pp, ties; docs/model.md ds7 and dgb rows)
   lr: 0.0001
   warmup_steps: 20
+  ema_decay: 0.0           # > 0: evaluate (and explore with) a moving average of stage two's weights; 0 = the last step's
   explore_target_return: 80.0  # return-to-go of exploration rollouts: a number | expert (mean expert g_0)
   explore_labels: expert   # expert (DAgger: the expert's correction at visited states) | policy (the paper)
                            # (expert: -0.9 / -0.7 pp failure vs IDM on dev 0-1023 / 1024-2047, no added steps; docs/model.md dgb rows)
+  explore_rtg: hindsight   # return-to-go labels of the explorations: hindsight (the paper) | conditioned (what the policy was fed)
   explore_others: playback # other agents of the exploration rollouts: playback (the paper) | idm
   offline_ratio: 0.5       # share of each batch from stage one's whole expert data; 0 = the paper (docs/model.md o rows)
+  explore_ratio: 0.0       # share of each batch from the explorations' episodes in D_traj (DAgger windows); 0 = the paper (D_traj uniform)
   explore_candidates: 1    # k: drive k x the scenarios, keep the worst-driven (lowest returns); 1 = the paper (c rows: no gain)
   explore_pool: held_out   # where explorations drive: train (the paper's training scenarios) | held_out (data/scenarios/explore)
                            # (held_out: -0.44 pp failure vs IDM, -0.24 vs playback on 2048 dev scenarios, no added steps; docs/model.md ho rows)

@@ -120,6 +120,34 @@ def test_offline_share_draws_stage_one_expert_windows():
     assert (keys[:, 0] >= 0).all()
 
 
+def test_explore_share_draws_the_explorations_windows():
+    """adapt.explore_ratio: that share of a batch from the policy's episodes in
+    D_traj, out of D_traj's uniform share; none while D_traj holds none."""
+    from pidt.config import Hes
+
+    traj = buffers.TrajectoryBuffer(10)
+    traj.extend([0, 1, 2, 3])
+    info = {0: {"origin": "expert"}, 1: {"origin": "policy"}, 2: {"origin": "expert"}, 3: {"origin": "policy"}}
+    explored = adapt.explored_buffer(traj, info)
+    assert explored.uids == [1, 3]
+    single, overall = buffers.PriorityBuffer(4), buffers.PriorityBuffer(4)
+    single.offer(np.array([[100, 1]]), np.array([1.0]))
+    overall.offer(np.array([[200, 3]]), np.array([1.0]))
+    keys, n = adapt.batch_keys(np.random.default_rng(0), traj, single, overall, Hes(ratio=0.25), 16, 80,
+                               offline_ratio=0.5, offline=adapt.offline_buffer(5), explore_ratio=0.25,
+                               explored=explored)
+    assert n == 4 and keys.shape == (16, 2)
+    assert set(keys[:4, 0]) == {1, 3}  # D_traj's whole uniform share went to the explorations
+    assert (keys[keys[:, 0] < 0]).shape[0] == 8 and set(keys[4:8, 0]) <= {100, 200}
+    many = adapt.batch_keys(np.random.default_rng(1), traj, single, overall, Hes(enabled=False), 4000, 80,
+                            explore_ratio=0.5, explored=explored)[0]
+    assert np.mean(np.isin(many[:, 0], [1, 3])) == pytest.approx(0.5 + 0.5 * 0.5, abs=0.03)
+    none = adapt.explored_buffer(traj, {u: {"origin": "expert"} for u in range(4)})
+    keys, _ = adapt.batch_keys(np.random.default_rng(0), traj, single, overall, Hes(enabled=False), 16, 80,
+                               explore_ratio=0.25, explored=none)
+    assert adapt.explore_count(0.25, 16, none) == 0 and set(keys[:, 0]) <= {0, 1, 2, 3}
+
+
 def test_offline_uids_read_the_expert_episode_as_stored(tmp_path):
     eps = [{"reward": np.ones(3, np.float32), "rtg": np.array([7.0, 5.0, 1.0], np.float32),
             "action_valid": np.ones(3, bool)} for _ in range(2)]
@@ -148,6 +176,9 @@ def test_offline_and_hes_shares_must_leave_room():
     with pytest.raises(ConfigError, match="adapt.offline_ratio"):
         _params(offline_ratio=0.6)  # + hes.ratio 0.5
     assert _params(offline_ratio=0.6, hes={"enabled": False}).adapt.offline_ratio == 0.6
+    with pytest.raises(ConfigError, match=r"^adapt\.explore_ratio: 0\.3 \+ offline_ratio 0\.5 \+ hes\.ratio 0\.25 > 1"):
+        _params(offline_ratio=0.5, explore_ratio=0.3, hes={"ratio": 0.25})
+    assert _params(offline_ratio=0.5, explore_ratio=0.25, hes={"ratio": 0.25}).adapt.explore_ratio == 0.25
 
 
 def test_episodes_are_relabeled_with_the_run_discount(tmp_path):
@@ -194,6 +225,29 @@ def test_small_run_fills_the_buffers(prepared):
     assert meta["origin"] == "policy"
     g = buffers.relabel(ep, 1.0)["rtg"]
     np.testing.assert_allclose(g, np.cumsum(ep["reward"][::-1])[::-1], atol=1e-4)
+    # adapt.explore_rtg conditioned: the store labels the same record with what
+    # the exploring policy was fed (target minus what it had earned), not hindsight.
+    info = st.episodes[str(uid)]
+    fed = adapt.EpisodeStore([], tmp / "full", 1.0, policy_target=80.0).get(uid, info)["rtg"]
+    np.testing.assert_allclose(fed, 80.0 - np.concatenate([[0.0], np.cumsum(ep["reward"])[:-1]]), atol=1e-4)
+    assert fed[0] == 80.0 and not np.allclose(fed, g)
+
+
+def test_explore_share_return_labels_and_weight_average_reach_the_run(prepared):
+    """adapt.explore_ratio, explore_rtg and ema_decay, each wired into the loop:
+    the explorations' share appears once D_traj holds them; conditioned labels
+    and the weight average each change what stage two trains (one switch apart)."""
+    tmp, _ = prepared
+    runs_ = {}
+    for name, kw in {"mix-avg-fed": dict(explore_rtg="conditioned", ema_decay=0.9),
+                     "mix-avg": dict(ema_decay=0.9), "mix": {}}.items():
+        p = _params(explore_ratio=0.25, **kw)
+        st = _run(prepared, name, params=p)
+        assert [h["train/explore_share"] for h in st.history] == [0.0, 0.25]  # none before round 2's explorations
+        assert adapt.stage_two_params(p, 0).train.ema_decay == kw.get("ema_decay", 0.0)
+        runs_[name] = _leaves(restore_model(tmp / name / "checkpoints", adapt.stage_two_params(p, 0)))
+    differ = lambda a, b: any(not np.array_equal(x, y) for x, y in zip(runs_[a], runs_[b]))
+    assert differ("mix-avg-fed", "mix-avg") and differ("mix-avg", "mix")
 
 
 @pytest.mark.parametrize("switches", [dict(oirl=False, hes=True, phnn=False),

@@ -78,6 +78,20 @@ def test_return_to_go_update_inverts_the_discounted_relabeling():
     np.testing.assert_allclose(rtg, want, rtol=1e-5)
 
 
+def test_conditioned_rtg_is_what_the_closed_loop_fed():
+    """adapt.explore_rtg conditioned labels an exploration with the return-to-go
+    its policy read at each step: buffers.conditioned_rtg of the episode's
+    rewards (r_t scored on the state step t reached) must equal the actor's own
+    conditioning, discount included."""
+    from pidt.buffers import conditioned_rtg
+
+    net = PolicyNet(CFG, None, OBS, rngs=nnx.Rngs(1))
+    _, seen = _run(net, 5, discount=0.5)
+    fed = [float(s[1]) for s in seen]
+    reward = np.array([float(s[3]) for s in seen[1:]] + [7.0], np.float32)  # the last reward is never read
+    np.testing.assert_allclose(conditioned_rtg(reward, np.ones(5, bool), 50.0, 0.5), fed, rtol=1e-5)
+
+
 def _nontrivial_phnn(seed=2):
     net = PolicyNet(CFG, PhnnConfig(horizon=2, hidden=8), OBS, rngs=nnx.Rngs(seed))
     net.phnn.out.kernel[...] = jnp.ones_like(net.phnn.out.kernel[...])  # a learned, non-zero energy correction

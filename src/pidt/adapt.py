@@ -64,12 +64,12 @@ class LoopState:
 def stage_two_params(params, seed: int):
     """The effective Params of stage two for one seed: stage two's own
     optimiser settings (adapt.lr, adapt.warmup_steps, every fill's
-    iterations) in the train section, the PHNN per adapt.phnn."""
+    iterations, adapt.ema_decay) in the train section, the PHNN per adapt.phnn."""
     a = params.adapt
     p = runs.with_seed(params, seed, variant="dt", phnn=a.phnn)
     fills = count_fills(params)
     train = dataclasses.replace(p.train, lr=a.lr, warmup_steps=a.warmup_steps,
-                                steps=max(1, fills * a.iterations), ema_decay=0.0,
+                                steps=max(1, fills * a.iterations), ema_decay=a.ema_decay,
                                 phnn_weight=p.train.phnn_weight if a.phnn else 0.0)
     return dataclasses.replace(p, train=train)
 
@@ -194,19 +194,38 @@ def offline_count(offline_ratio: float, batch_size: int, offline) -> int:
     return int(round(offline_ratio * batch_size)) if offline is not None and offline.uids else 0
 
 
+def explore_count(explore_ratio: float, batch_size: int, explored) -> int:
+    """Windows of a batch drawn from the explorations' episodes in D_traj."""
+    return int(round(explore_ratio * batch_size)) if explored is not None and explored.uids else 0
+
+
+def explored_buffer(traj, info: dict) -> buffers.TrajectoryBuffer:
+    """The policy's episodes among D_traj's, as a trajectory buffer of their uids."""
+    uids = [u for u in traj.uids if info[u]["origin"] == "policy"]
+    buf = buffers.TrajectoryBuffer(max(1, len(uids)))
+    buf.extend(uids)
+    return buf
+
+
 def batch_keys(rng: np.random.Generator, traj, single, overall, hes, batch_size: int,
-               steps: int, offline_ratio: float = 0.0, offline=None) -> tuple[np.ndarray, int]:
+               steps: int, offline_ratio: float = 0.0, offline=None,
+               explore_ratio: float = 0.0, explored=None) -> tuple[np.ndarray, int]:
     """(uid, end step) keys [batch_size, 2] of one training batch and how many
     of them come from the HES buffers: with hes.enabled (and both buffers
     holding windows), round(hes.ratio * batch_size) windows, half from
     D_single and half from D_overall (each by priority); with offline_ratio,
     round(offline_ratio * batch_size) windows uniformly over every window of
-    `offline` (offline_buffer: stage one's expert episodes); the rest
-    uniformly from D_traj."""
+    `offline` (offline_buffer: stage one's expert episodes); with
+    explore_ratio (and `explored`, the explorations' episodes in D_traj,
+    holding any), round(explore_ratio * batch_size) windows uniformly over
+    every window of `explored`; the rest uniformly from D_traj."""
     n_hes = int(round(hes.ratio * batch_size)) if hes.enabled and len(single) and len(overall) else 0
     n_off = offline_count(offline_ratio, batch_size, offline)
+    n_exp = explore_count(explore_ratio, batch_size, explored)
     n_one = n_hes // 2
-    keys = [traj.sample_windows(rng, batch_size - n_hes - n_off, steps)]
+    keys = [traj.sample_windows(rng, batch_size - n_hes - n_off - n_exp, steps)]
+    if n_exp:
+        keys.append(explored.sample_windows(rng, n_exp, steps))
     if n_hes:
         keys += [single.sample(rng, n_one), overall.sample(rng, n_hes - n_one)]
     if n_off:
@@ -219,9 +238,12 @@ class EpisodeStore:
     expert episodes come from the expert shards, policy episodes are written
     to run_dir/episodes/ as records."""
 
-    def __init__(self, expert_source, run_dir: Path, discount: float):
+    def __init__(self, expert_source, run_dir: Path, discount: float, policy_target: float | None = None):
         self.expert = expert_source
         self.discount = discount
+        # adapt.explore_rtg conditioned: policy episodes get the return-to-go
+        # their driver was fed from this target (buffers.conditioned_rtg).
+        self.policy_target = policy_target
         self.dir = Path(run_dir) / "episodes"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.cache: dict[int, dict] = {}
@@ -230,7 +252,7 @@ class EpisodeStore:
         blob = episodes.encode_episode(ep, scenario_id, "policy")
         with atomic_write(self.dir / f"{uid:07d}.rec", "wb") as f:
             f.write(blob)
-        self.cache[uid] = buffers.relabel(episodes.decode_episode(blob)[0], self.discount)
+        self.cache[uid] = buffers.relabel(episodes.decode_episode(blob)[0], self.discount, self.policy_target)
 
     def get(self, uid: int, info: dict | None) -> dict:
         if uid < 0:  # stage one's expert episode -1 - uid, relabeled by the rollout stage (same discount)
@@ -241,7 +263,7 @@ class EpisodeStore:
             else:
                 blob = (self.dir / f"{uid:07d}.rec").read_bytes()
                 self.cache[uid] = buffers.relabel(episodes.decode_episode(blob, f"{self.dir}/{uid:07d}.rec")[0],
-                                                  self.discount)
+                                                  self.discount, self.policy_target)
         return self.cache[uid]
 
     def forget(self, uids) -> None:
@@ -321,7 +343,9 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                          f"(extract.explore_scenarios {params.extract.explore_scenarios}, train_fraction "
                          f"{params.extract.train_fraction}); rerun stages/extract.py")
     pool_order = np.random.default_rng([seed, HELD_OUT_STREAM]).permutation(len(pool))
-    store = EpisodeStore(expert_src, run_dir, p.reward.discount)
+    explore_target = closed_loop.resolve_target_return(a.explore_target_return, Path(expert_dir) / "manifest.json")
+    store = EpisodeStore(expert_src, run_dir, p.reward.discount,
+                         policy_target=explore_target if a.explore_rtg == "conditioned" else None)
 
     trans, traj = buffers.TransitionBuffer(a.buffer_transitions), buffers.TrajectoryBuffer(a.traj_capacity)
     offline = offline_buffer(len(expert_src))
@@ -339,8 +363,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
         net = build_model(p)
         net.dt = stage_one.dt
     init_net = net
-    builder, _ = closed_loop.dt_policy(net, p, target_return=closed_loop.resolve_target_return(
-        a.explore_target_return, Path(expert_dir) / "manifest.json"))
+    builder, _ = closed_loop.dt_policy(net, p, target_return=explore_target)
     monitor = maybe_monitor(p)
     context, horizon = p.model.context, p.model.phnn.horizon
     shuffle = ShuffleObstacleOrder()
@@ -401,12 +424,14 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
     def get_batch_factory(snapshot_seed: int, drawn: dict):
         def get_batch(k: int):
             rng = np.random.default_rng([seed, snapshot_seed, k])
+            explored = explored_buffer(traj, info) if a.explore_ratio else None
             keys, n_hes = batch_keys(rng, traj, single, overall, a.hes, p.train.batch_size, steps,
-                                     a.offline_ratio, offline)
+                                     a.offline_ratio, offline, a.explore_ratio, explored)
             drawn["windows"] += len(keys)
             drawn["hes"] += n_hes
             # not `uid < 0`: with hes.pool all, HES windows can be stage one's too
             drawn["offline"] += offline_count(a.offline_ratio, p.train.batch_size, offline)
+            drawn["explore"] += explore_count(a.explore_ratio, p.train.batch_size, explored)
             return windows(keys, rng, whole=p.train.sequence == "episode")
 
         return get_batch
@@ -472,7 +497,7 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 if a.hes.enabled and st.since_refresh >= a.hes.every:
                     refresh_priorities(weights, np.random.default_rng([seed, r, 7]))
                     st.since_refresh = 0
-                drawn = {"windows": 0, "hes": 0, "offline": 0}
+                drawn = {"windows": 0, "hes": 0, "offline": 0, "explore": 0}
                 result = fit(p, get_batch_factory(r, drawn), ckpt, until_step=st.train_step + a.iterations,
                              init_from=init_net if st.train_step == 0 else None)
                 net = result.net
@@ -482,6 +507,8 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
                 round_log.update({f"train/{k}": v for k, v in result.metrics.items()})
                 round_log["train/hes_share"] = drawn["hes"] / max(drawn["windows"], 1)
                 round_log["train/offline_share"] = drawn["offline"] / max(drawn["windows"], 1)
+                if a.explore_ratio:
+                    round_log["train/explore_share"] = drawn["explore"] / max(drawn["windows"], 1)
                 every = p.train.monitor_every
                 last = r == len(rounds(params)) - 1
                 if monitor is not None and (last or st.train_step // every > (st.train_step - a.iterations) // every):

@@ -54,15 +54,39 @@ class TransitionBuffer:
         self.uids, self.steps = list(s["uids"]), int(s["steps"])
 
 
-def relabel(episode: dict, discount: float) -> dict:
-    """Hindsight return relabeling of one episode (flat dict):
+def relabel(episode: dict, discount: float, conditioned_on: float | None = None) -> dict:
+    """Return relabeling of one episode (flat dict).  By default hindsight:
     g_t = sum_{k>=t} discount^(k-t) r_k (reward.discount; no default, so a
-    caller cannot silently drop the run's discount)."""
+    caller cannot silently drop the run's discount).  With `conditioned_on`
+    (the target the episode's driver started from) g_t is instead the
+    return-to-go that driver was fed (conditioned_rtg)."""
     out = dict(episode)
-    mask = episode["action_valid"]
-    out["rtg"] = np.asarray(_returns_to_go(np.asarray(episode["reward"])[None], np.asarray(mask)[None],
-                                           discount=float(discount)))[0].astype(np.float32)
+    mask = np.asarray(episode["action_valid"])
+    reward = np.asarray(episode["reward"])
+    if conditioned_on is None:
+        out["rtg"] = np.asarray(_returns_to_go(reward[None], mask[None],
+                                               discount=float(discount)))[0].astype(np.float32)
+    else:
+        out["rtg"] = conditioned_rtg(reward, mask, float(conditioned_on), float(discount))
     return out
+
+
+def conditioned_rtg(reward: np.ndarray, valid: np.ndarray, target: float, discount: float) -> np.ndarray:
+    """The return-to-go a closed-loop DT (pidt.policy) is fed at each step of
+    its own episode: g_0 = target, g_t = (g_{t-1} - r_{t-1}) / discount, i.e.
+    g_t = discount^-t (target - sum_{k<t} discount^k r_k).  reward, valid: [S]
+    (r_t scored on the state step t reached); returns [S] float32.
+
+    Why: a DAgger label (the expert's action at a state the policy reached)
+    did not earn the policy's hindsight return, and that return (low where
+    the policy drifted) is not what the policy reads there at test time (the
+    target minus what it has earned, high where it drifted): labelled with
+    the fed value, the corrections are learned under the conditioning they
+    are needed under."""
+    r = np.where(valid, reward, 0.0).astype(np.float64)
+    w = float(discount) ** np.arange(r.shape[-1], dtype=np.float64)
+    earned = np.concatenate([np.zeros(1), np.cumsum(w * r)[:-1]])
+    return ((float(target) - earned) / w).astype(np.float32)
 
 
 class TrajectoryBuffer:

@@ -567,6 +567,11 @@ class Adapt(Section):
     iterations: int = param(100, min=1)  # training steps per D_trans fill (paper: 1000)
     lr: float = param(1e-4, gt=0.0)
     warmup_steps: int = param(20, min=0)
+    # > 0: stage two's weights are a debiased moving average over its own
+    # steps (as train.ema_decay for stage one), carried across the fills in
+    # the checkpoints; the explorations, the HES refreshes and the saved
+    # model use the average. 0 = the last step's weights (the paper).
+    ema_decay: float = param(0.0, min=0.0, lt=1.0)
     # Return-to-go that exploration rollouts are conditioned on.
     explore_target_return: Union[float, Literal["expert"]] = 80.0
     # What exploration episodes are labelled with: "policy" = the policy's
@@ -574,6 +579,13 @@ class Adapt(Section):
     # return); "expert" = the expert's action at each visited state (DAgger;
     # with rollout.expert tracking, a correction back to the log).
     explore_labels: Literal["policy", "expert"] = "policy"
+    # The return-to-go the explorations' episodes are labelled with:
+    # "hindsight" = what the exploration earned from each step on (the paper's
+    # relabeling); "conditioned" = what the driving policy was fed there
+    # (explore_target_return minus what it had earned: the value a test-time
+    # drive reads at the same state; for DAgger labels, which the exploration
+    # did not earn). buffers.conditioned_rtg.
+    explore_rtg: Literal["hindsight", "conditioned"] = "hindsight"
     # The other agents of exploration rollouts: "playback" (the paper trains
     # against the log) or "idm" (reactive agents, where the overlap penalty
     # can reach the relabeled returns).
@@ -585,6 +597,12 @@ class Adapt(Section):
     # num_scenarios episodes only, and HES): measured to undo stage one
     # (docs/model.md, o rows).
     offline_ratio: float = param(0.5, min=0.0, max=1.0)
+    # Share of each training batch drawn uniformly from the explorations'
+    # episodes in D_traj (once there are any), out of D_traj's uniform share:
+    # D_traj's expert episodes repeat stage one's data, which the offline
+    # share already gives, so under a uniform draw the DAgger windows are a
+    # few of a batch's 32. 0 = the paper (D_traj uniform).
+    explore_ratio: float = param(0.0, min=0.0, max=1.0)
     explore_noise: ExploreNoise = field(default_factory=ExploreNoise)
     # The explorations' DAgger labels yield (YieldLabels; needs explore_labels expert).
     explore_yield: YieldLabels = field(default_factory=YieldLabels)
@@ -625,6 +643,10 @@ class Adapt(Section):
         if self.hes.enabled and self.offline_ratio + self.hes.ratio > 1.0:
             raise ConfigError(f"{_join(prefix, 'offline_ratio')}: {self.offline_ratio} + hes.ratio "
                               f"{self.hes.ratio} > 1; the two shares of a batch must leave room for D_traj")
+        if self.offline_ratio + self.explore_ratio + (self.hes.ratio if self.hes.enabled else 0.0) > 1.0:
+            raise ConfigError(f"{_join(prefix, 'explore_ratio')}: {self.explore_ratio} + offline_ratio "
+                              f"{self.offline_ratio} + hes.ratio {self.hes.ratio if self.hes.enabled else 0.0} "
+                              f"> 1; the shares of a batch must not exceed it")
 
 
 @dataclass(frozen=True)
