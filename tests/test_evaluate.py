@@ -368,4 +368,6 @@ def test_pidt_label_names_how_the_explorations_depart_from_the_paper():
     note = exploration_note(a)
     for part in ("4x the scenarios", "4 noisy per scenario", "DAgger"):
         assert part in note
-    assert "IDM" not in note
+    assert "IDM" not in note and "explore_rtg" not in note and "explore_ratio" not in note
+    note = exploration_note(dataclasses.replace(paper, explore_rtg="conditioned", explore_ratio=0.25))
+    assert "adapt.explore_rtg" in note and "0.25 of each batch (adapt.explore_ratio)" in note

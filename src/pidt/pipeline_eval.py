@@ -58,6 +58,8 @@ def policies(params, models: Path, names=None):
             label += f" [{params.adapt.offline_ratio:g} of each batch from stage one's data: adapt.offline_ratio]"
         if params.adapt.oirl and (note := exploration_note(params.adapt)):
             label += f" [explorations: {note}]"
+        if params.adapt.ema_decay:
+            label += f" [a moving average of stage two's weights: adapt.ema_decay {params.adapt.ema_decay:g}]"
         out.append(("pidt", label, seeds))
     if params.baselines.rows:  # the other rows of Tables II-III and their random references
         from pidt.baselines.run import evaluation_policies
@@ -79,6 +81,10 @@ def exploration_note(a) -> str:
         parts.append("expert-labelled, DAgger (adapt.explore_labels)")
     if a.explore_others == "idm":
         parts.append("against IDM agents (adapt.explore_others)")
+    if a.explore_rtg == "conditioned":
+        parts.append("labelled with the return-to-go the policy was fed (adapt.explore_rtg)")
+    if a.explore_ratio:
+        parts.append(f"{a.explore_ratio:g} of each batch (adapt.explore_ratio)")
     return ", ".join(parts)
 
 
