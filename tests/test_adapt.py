@@ -145,7 +145,7 @@ def test_explore_share_draws_the_explorations_windows():
     none = adapt.explored_buffer(traj, {u: {"origin": "expert"} for u in range(4)})
     keys, _ = adapt.batch_keys(np.random.default_rng(0), traj, single, overall, Hes(enabled=False), 16, 80,
                                explore_ratio=0.25, explored=none)
-    assert adapt.explore_count(0.25, 16, none) == 0 and set(keys[:, 0]) <= {0, 1, 2, 3}
+    assert adapt.share_count(0.25, 16, none) == 0 and set(keys[:, 0]) <= {0, 1, 2, 3}
 
 
 def test_offline_uids_read_the_expert_episode_as_stored(tmp_path):

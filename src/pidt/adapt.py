@@ -189,14 +189,11 @@ def offline_buffer(num_episodes: int) -> buffers.TrajectoryBuffer:
     return buf
 
 
-def offline_count(offline_ratio: float, batch_size: int, offline) -> int:
-    """Windows of a batch drawn from stage one's expert data (the batch's last ones)."""
-    return int(round(offline_ratio * batch_size)) if offline is not None and offline.uids else 0
-
-
-def explore_count(explore_ratio: float, batch_size: int, explored) -> int:
-    """Windows of a batch drawn from the explorations' episodes in D_traj."""
-    return int(round(explore_ratio * batch_size)) if explored is not None and explored.uids else 0
+def share_count(ratio: float, batch_size: int, buffer) -> int:
+    """Windows of a batch drawn from `buffer` at `ratio` (none while it is
+    absent or empty): stage one's expert data (offline_ratio, the batch's last
+    ones) or the explorations in D_traj (explore_ratio)."""
+    return int(round(ratio * batch_size)) if buffer is not None and buffer.uids else 0
 
 
 def explored_buffer(traj, info: dict) -> buffers.TrajectoryBuffer:
@@ -220,8 +217,8 @@ def batch_keys(rng: np.random.Generator, traj, single, overall, hes, batch_size:
     holding any), round(explore_ratio * batch_size) windows uniformly over
     every window of `explored`; the rest uniformly from D_traj."""
     n_hes = int(round(hes.ratio * batch_size)) if hes.enabled and len(single) and len(overall) else 0
-    n_off = offline_count(offline_ratio, batch_size, offline)
-    n_exp = explore_count(explore_ratio, batch_size, explored)
+    n_off = share_count(offline_ratio, batch_size, offline)
+    n_exp = share_count(explore_ratio, batch_size, explored)
     n_one = n_hes // 2
     keys = [traj.sample_windows(rng, batch_size - n_hes - n_off - n_exp, steps)]
     if n_exp:
@@ -422,16 +419,18 @@ def run_adapt(params, seed: int, stage_one_dir: Path, run_dir: Path, live_dir: P
         return eps, {k: np.concatenate([d[k] for d in driven]) for k in EXPLORE_STATS}
 
     def get_batch_factory(snapshot_seed: int, drawn: dict):
+        # D_traj does not change during a fill's training steps: its explorations are listed once.
+        explored = explored_buffer(traj, info) if a.explore_ratio else None
+
         def get_batch(k: int):
             rng = np.random.default_rng([seed, snapshot_seed, k])
-            explored = explored_buffer(traj, info) if a.explore_ratio else None
             keys, n_hes = batch_keys(rng, traj, single, overall, a.hes, p.train.batch_size, steps,
                                      a.offline_ratio, offline, a.explore_ratio, explored)
             drawn["windows"] += len(keys)
             drawn["hes"] += n_hes
             # not `uid < 0`: with hes.pool all, HES windows can be stage one's too
-            drawn["offline"] += offline_count(a.offline_ratio, p.train.batch_size, offline)
-            drawn["explore"] += explore_count(a.explore_ratio, p.train.batch_size, explored)
+            drawn["offline"] += share_count(a.offline_ratio, p.train.batch_size, offline)
+            drawn["explore"] += share_count(a.explore_ratio, p.train.batch_size, explored)
             return windows(keys, rng, whole=p.train.sequence == "episode")
 
         return get_batch

@@ -643,7 +643,8 @@ class Adapt(Section):
         if self.hes.enabled and self.offline_ratio + self.hes.ratio > 1.0:
             raise ConfigError(f"{_join(prefix, 'offline_ratio')}: {self.offline_ratio} + hes.ratio "
                               f"{self.hes.ratio} > 1; the two shares of a batch must leave room for D_traj")
-        if self.offline_ratio + self.explore_ratio + (self.hes.ratio if self.hes.enabled else 0.0) > 1.0:
+        if self.explore_ratio and self.offline_ratio + self.explore_ratio + (
+                self.hes.ratio if self.hes.enabled else 0.0) > 1.0:
             raise ConfigError(f"{_join(prefix, 'explore_ratio')}: {self.explore_ratio} + offline_ratio "
                               f"{self.offline_ratio} + hes.ratio {self.hes.ratio if self.hes.enabled else 0.0} "
                               f"> 1; the shares of a batch must not exceed it")
