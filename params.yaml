@@ -126,6 +126,7 @@ train:                     # AdamW, linear warmup + cosine decay (paper gives no
   sequence: window         # window (model.context steps, the paper) | episode (whole episode, banded mask)
   action_loss: asinh       # asinh | bounds | yaw_rate (pidt.train.step_action_loss)
   correction_accel_weight: 1.0  # acceleration term on the noisy copies' corrected steps; 1 = like every step (docs/model.md c rows)
+  overshoot_accel_weight: 1.0   # acceleration term where the prediction brakes less than its label; 1 = symmetric (the paper; docs/model.md u rows)
   lr: 0.0003
   end_lr_ratio: 0.1        # final lr = end_lr_ratio * lr
   warmup_steps: 50
@@ -159,6 +160,7 @@ adapt:                     # stage two: online imitative RL (paper Alg. 1)
   lr: 0.0001
   warmup_steps: 20
   ema_decay: 0.0           # > 0: evaluate (and explore with) a moving average of stage two's weights; 0 = the last step's
+  overshoot_accel_weight: 1.0  # stage two's train.overshoot_accel_weight (its own, as adapt.lr); 1 = symmetric (the paper)
   explore_target_return: 80.0  # return-to-go of exploration rollouts: a number | expert (mean expert g_0)
   explore_labels: expert   # expert (DAgger: the expert's correction at visited states) | policy (the paper)
                            # (expert: -0.9 / -0.7 pp failure vs IDM on dev 0-1023 / 1024-2047, no added steps; docs/model.md dgb rows)

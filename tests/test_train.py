@@ -232,6 +232,45 @@ def test_correction_accel_weight_scales_the_acceleration_term_of_corrected_steps
     assert float(action_loss(pred, target, mask, cfg, accel_weight=w0)) == pytest.approx(expected, rel=1e-5)
 
 
+def test_overshoot_accel_weight_makes_under_braking_cost_more_than_over_braking():
+    """train.overshoot_accel_weight: a predicted acceleration above its label
+    (brakes less) counts `weight` times, one below it once; the curvature
+    terms are untouched, and a label beyond the bound compares as the bound."""
+    import jax.numpy as jnp
+
+    from pidt.config import Params, from_dict
+    from pidt.models.build import build_model
+    from pidt.train import action_loss, overshoot_accel_weight
+
+    cfg = build_model(from_dict(Params, {})).dt.cfg
+    bound = float(cfg.action_bounds[0])
+    # step 0 brakes less than its label, step 1 more, step 2's label is past the bound
+    target = jnp.array([[[-2.0, 0.0], [1.0, 0.02], [-3.0 * bound, 0.0]]])
+    pred = jnp.array([[[-1.0, 0.01], [0.0, 0.0], [-bound + 0.5, 0.0]]])
+    mask = jnp.ones((1, 3), bool)
+    w = overshoot_accel_weight(pred, target, bound, 3.0)
+    np.testing.assert_array_equal(np.asarray(w), [[3.0, 1.0, 3.0]])
+    np.testing.assert_array_equal(np.asarray(overshoot_accel_weight(pred, target, bound, 1.0)), [[1.0, 1.0, 1.0]])
+    n = lambda a: np.asarray(cfg.normalize_action(jnp.asarray(a)))  # noqa: E731
+    e = (n(pred) - n(target)) ** 2  # [1, 3, 2] per component
+    expected = ((3 * e[0, 0, 0] + e[0, 0, 1]) / 2 + (e[0, 1, 0] + e[0, 1, 1]) / 2
+                + (3 * e[0, 2, 0] + e[0, 2, 1]) / 2) / 3
+    assert float(action_loss(pred, target, mask, cfg, accel_weight=w)) == pytest.approx(expected, rel=1e-5)
+    # Swapping the sign of every acceleration error moves the weight to the other steps.
+    mirrored = 2 * jnp.clip(target, -bound, bound) - pred
+    np.testing.assert_array_equal(np.asarray(overshoot_accel_weight(mirrored, target, bound, 3.0)), [[1.0, 3.0, 1.0]])
+
+
+def test_overshoot_accel_weight_reaches_the_fit_and_stage_two_has_its_own(tmp_path):
+    from pidt.adapt import stage_two_params
+
+    plain = _leaves(_fit(_params(), _batches, tmp_path / "plain", until_step=2).net)
+    leaning = _leaves(_fit(_params(overshoot_accel_weight=3.0), _batches, tmp_path / "over", until_step=2).net)
+    assert any(not np.array_equal(a, b) for a, b in zip(plain, leaning))
+    p = from_dict(Params, {"train": {"overshoot_accel_weight": 3.0}, "adapt": {"overshoot_accel_weight": 2.0}})
+    assert stage_two_params(p, 0).train.overshoot_accel_weight == 2.0
+
+
 def test_ema_weights_are_the_debiased_average_of_every_steps_weights_and_survive_a_resume(tmp_path):
     d = 0.5
     # The plain run's weights after each step (one fit per step, each resuming the last).

@@ -64,12 +64,13 @@ class LoopState:
 def stage_two_params(params, seed: int):
     """The effective Params of stage two for one seed: stage two's own
     optimiser settings (adapt.lr, adapt.warmup_steps, every fill's
-    iterations, adapt.ema_decay) in the train section, the PHNN per adapt.phnn."""
+    iterations, adapt.ema_decay, adapt.overshoot_accel_weight) in the train section, the PHNN per adapt.phnn."""
     a = params.adapt
     p = runs.with_seed(params, seed, variant="dt", phnn=a.phnn)
     fills = count_fills(params)
     train = dataclasses.replace(p.train, lr=a.lr, warmup_steps=a.warmup_steps,
                                 steps=max(1, fills * a.iterations), ema_decay=a.ema_decay,
+                                overshoot_accel_weight=a.overshoot_accel_weight,
                                 phnn_weight=p.train.phnn_weight if a.phnn else 0.0)
     return dataclasses.replace(p, train=train)
 

@@ -455,6 +455,12 @@ class Train(Section):
     # at that time, which the observation does not hold (docs/model.md, h and
     # c rows). 1 = every step alike (the loss until now).
     correction_accel_weight: float = param(1.0, min=0.0)
+    # Weight of the acceleration term where the prediction accelerates harder
+    # (brakes less) than its label: > 1 makes under-braking cost more than
+    # over-braking, so the policy leans to the slower of the labels it cannot
+    # tell apart (the learners reach crossings ahead of the log's schedule:
+    # docs/model.md, u rows). 1 = a symmetric loss (the paper's).
+    overshoot_accel_weight: float = param(1.0, min=0.0)
     batch_size: int = param(32, min=1)  # sequences per step (global, over all devices)
     lr: float = param(3e-4, gt=0.0)
     end_lr_ratio: float = param(0.1, min=0.0, max=1.0)
@@ -572,6 +578,9 @@ class Adapt(Section):
     # the checkpoints; the explorations, the HES refreshes and the saved
     # model use the average. 0 = the last step's weights (the paper).
     ema_decay: float = param(0.0, min=0.0, lt=1.0)
+    # Stage two's train.overshoot_accel_weight (its own, as adapt.lr): > 1
+    # makes under-braking against the explorations' labels cost more.
+    overshoot_accel_weight: float = param(1.0, min=0.0)
     # Return-to-go that exploration rollouts are conditioned on.
     explore_target_return: Union[float, Literal["expert"]] = 80.0
     # What exploration episodes are labelled with: "policy" = the policy's

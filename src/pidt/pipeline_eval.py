@@ -60,6 +60,9 @@ def policies(params, models: Path, names=None):
             label += f" [explorations: {note}]"
         if params.adapt.ema_decay:
             label += f" [a moving average of stage two's weights: adapt.ema_decay {params.adapt.ema_decay:g}]"
+        if params.adapt.overshoot_accel_weight != 1.0:
+            label += (f" [under-braking {params.adapt.overshoot_accel_weight:g}x the cost of over-braking:"
+                      " adapt.overshoot_accel_weight]")
         out.append(("pidt", label, seeds))
     if params.baselines.rows:  # the other rows of Tables II-III and their random references
         from pidt.baselines.run import evaluation_policies

@@ -123,14 +123,27 @@ def correction_accel_weight(target, action, weight: float):
     return jnp.where(executed, 1.0, weight).astype(target.dtype)
 
 
+def overshoot_accel_weight(pred, target, bound: float, weight: float):
+    """[B, C] acceleration weights: `weight` on steps whose predicted
+    acceleration is above its label's (clipped to the bound: the prediction
+    brakes less or accelerates more), 1 elsewhere (train.overshoot_accel_weight).
+    A function of the sign of the error only, so no gradient flows through it."""
+    over = pred[..., 0] > jnp.clip(target[..., 0], -bound, bound)
+    return jnp.where(over, weight, 1.0).astype(target.dtype)
+
+
 def losses(net: PolicyNet, batch: Window, key, phnn_weight: float, loss_kind: str = "asinh",
-           correction_accel: float = 1.0):
+           correction_accel: float = 1.0, overshoot_accel: float = 1.0):
     """(total loss, metrics) of one batch; `key` None = no dropout."""
     dt = net.dt
     pred = dt(batch.obs, batch.rtg, batch.action, batch.timestep, batch.mask, key=key)
     speed = batch.obs.sdc[..., -1, 3]  # current SDC speed (the last history step)
     accel_weight = None if correction_accel == 1.0 else correction_accel_weight(batch.target, batch.action,
                                                                                  correction_accel)
+    if overshoot_accel != 1.0:
+        over = overshoot_accel_weight(jax.lax.stop_gradient(pred), batch.target, dt.cfg.action_bounds[0],
+                                      overshoot_accel)
+        accel_weight = over if accel_weight is None else accel_weight * over
     act = action_loss(pred, batch.target, batch.mask, dt.cfg, speed, loss_kind, accel_weight)
     metrics = {"action_loss": act}
     total = act
@@ -182,7 +195,8 @@ def evaluated_params(state, ema_decay: float):
 
 
 def make_train_step(graphdef, tx, phnn_weight: float, seed: int, loss_kind: str = "asinh",
-                    correction_accel: float = 1.0, ema_decay: float = 0.0) -> Callable:
+                    correction_accel: float = 1.0, ema_decay: float = 0.0,
+                    overshoot_accel: float = 1.0) -> Callable:
     """Pure step(state, batch) -> (state, metrics); jit it (see `jit_train_step`).
     With state["ema"] the average follows the new weights (ema_decay)."""
     base_key = jax.random.key(seed)
@@ -191,7 +205,8 @@ def make_train_step(graphdef, tx, phnn_weight: float, seed: int, loss_kind: str 
         key = jax.random.fold_in(base_key, state["step"])
 
         def loss_of(params):
-            return losses(nnx.merge(graphdef, params), batch, key, phnn_weight, loss_kind, correction_accel)
+            return losses(nnx.merge(graphdef, params), batch, key, phnn_weight, loss_kind, correction_accel,
+                          overshoot_accel)
 
         (_, metrics), grads = jax.value_and_grad(loss_of, has_aux=True)(state["params"])
         updates, opt_state = tx.update(grads, state["opt_state"], state["params"])
@@ -303,7 +318,8 @@ def _cached_step(graphdef, tx, params, obs_cfg, mesh):
     if key not in _STEP_CACHE:
         _STEP_CACHE[key] = jit_train_step(
             make_train_step(graphdef, tx, params.train.phnn_weight, params.seed, params.train.action_loss,
-                            params.train.correction_accel_weight, params.train.ema_decay), mesh)
+                            params.train.correction_accel_weight, params.train.ema_decay,
+                            params.train.overshoot_accel_weight), mesh)
     return _STEP_CACHE[key]
 
 
