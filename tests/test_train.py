@@ -235,7 +235,7 @@ def test_correction_accel_weight_scales_the_acceleration_term_of_corrected_steps
 def test_overshoot_accel_weight_makes_under_braking_cost_more_than_over_braking():
     """train.overshoot_accel_weight: a predicted acceleration above its label
     (brakes less) counts `weight` times, one below it once; the curvature
-    terms are untouched, and a label beyond the bound compares as the bound."""
+    terms are untouched, and the loss still compares with the clipped label."""
     import jax.numpy as jnp
 
     from pidt.config import Params, from_dict
@@ -248,17 +248,17 @@ def test_overshoot_accel_weight_makes_under_braking_cost_more_than_over_braking(
     target = jnp.array([[[-2.0, 0.0], [1.0, 0.02], [-3.0 * bound, 0.0]]])
     pred = jnp.array([[[-1.0, 0.01], [0.0, 0.0], [-bound + 0.5, 0.0]]])
     mask = jnp.ones((1, 3), bool)
-    w = overshoot_accel_weight(pred, target, bound, 3.0)
+    w = overshoot_accel_weight(pred, target, 3.0)
     np.testing.assert_array_equal(np.asarray(w), [[3.0, 1.0, 3.0]])
-    np.testing.assert_array_equal(np.asarray(overshoot_accel_weight(pred, target, bound, 1.0)), [[1.0, 1.0, 1.0]])
+    np.testing.assert_array_equal(np.asarray(overshoot_accel_weight(pred, target, 1.0)), [[1.0, 1.0, 1.0]])
     n = lambda a: np.asarray(cfg.normalize_action(jnp.asarray(a)))  # noqa: E731
     e = (n(pred) - n(target)) ** 2  # [1, 3, 2] per component
     expected = ((3 * e[0, 0, 0] + e[0, 0, 1]) / 2 + (e[0, 1, 0] + e[0, 1, 1]) / 2
                 + (3 * e[0, 2, 0] + e[0, 2, 1]) / 2) / 3
     assert float(action_loss(pred, target, mask, cfg, accel_weight=w)) == pytest.approx(expected, rel=1e-5)
     # Swapping the sign of every acceleration error moves the weight to the other steps.
-    mirrored = 2 * jnp.clip(target, -bound, bound) - pred
-    np.testing.assert_array_equal(np.asarray(overshoot_accel_weight(mirrored, target, bound, 3.0)), [[1.0, 3.0, 1.0]])
+    mirrored = 2 * target - pred
+    np.testing.assert_array_equal(np.asarray(overshoot_accel_weight(mirrored, target, 3.0)), [[1.0, 3.0, 1.0]])
 
 
 def test_overshoot_accel_weight_reaches_the_fit_and_stage_two_has_its_own(tmp_path):

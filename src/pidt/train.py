@@ -123,13 +123,14 @@ def correction_accel_weight(target, action, weight: float):
     return jnp.where(executed, 1.0, weight).astype(target.dtype)
 
 
-def overshoot_accel_weight(pred, target, bound: float, weight: float):
+def overshoot_accel_weight(pred, target, weight: float):
     """[B, C] acceleration weights: `weight` on steps whose predicted
-    acceleration is above its label's (clipped to the bound: the prediction
-    brakes less or accelerates more), 1 elsewhere (train.overshoot_accel_weight).
-    A function of the sign of the error only, so no gradient flows through it."""
-    over = pred[..., 0] > jnp.clip(target[..., 0], -bound, bound)
-    return jnp.where(over, weight, 1.0).astype(target.dtype)
+    acceleration is above its label's (the prediction brakes less or
+    accelerates more), 1 elsewhere (train.overshoot_accel_weight). A function
+    of the error's sign only, so no gradient flows through it. The label needs
+    no clipping here: the prediction lies within the bounds, so where the
+    clipped label differs in sign the loss's acceleration error is 0."""
+    return jnp.where(pred[..., 0] > target[..., 0], weight, 1.0).astype(target.dtype)
 
 
 def losses(net: PolicyNet, batch: Window, key, phnn_weight: float, loss_kind: str = "asinh",
@@ -141,8 +142,7 @@ def losses(net: PolicyNet, batch: Window, key, phnn_weight: float, loss_kind: st
     accel_weight = None if correction_accel == 1.0 else correction_accel_weight(batch.target, batch.action,
                                                                                  correction_accel)
     if overshoot_accel != 1.0:
-        over = overshoot_accel_weight(jax.lax.stop_gradient(pred), batch.target, dt.cfg.action_bounds[0],
-                                      overshoot_accel)
+        over = overshoot_accel_weight(pred, batch.target, overshoot_accel)
         accel_weight = over if accel_weight is None else accel_weight * over
     act = action_loss(pred, batch.target, batch.mask, dt.cfg, speed, loss_kind, accel_weight)
     metrics = {"action_loss": act}
